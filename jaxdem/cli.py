@@ -1,0 +1,55 @@
+"""Command line: `jaxdem compress [CONFIG] [--out DIR]`."""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tomllib
+
+DEFAULT_COMPRESS = os.path.join(os.path.dirname(__file__), "..", "configs", "compress.toml")
+
+
+def _load_toml(path):
+    with open(path, "rb") as fh:
+        return tomllib.load(fh)
+
+
+def cmd_compress(args):
+    import jax
+    from jaxdem.procedures.compress import CompressConfig, run, write_figure
+    raw = _load_toml(args.config) if args.config else {}
+    cfg = CompressConfig.from_dict(raw.get("compress", raw))
+    if cfg.precision == "float64":
+        jax.config.update("jax_enable_x64", True)
+    summary, sim, rec = run(cfg, args.out, progress=True)
+    fig = write_figure(rec, summary, args.out)
+    print()
+    print(f"  grains            {summary['n_grains']}")
+    print(f"  wall pressure     {summary['pressure_Pa'] / 1e3:.2f} kPa")
+    print(f"  porosity (box)    {summary['porosity_box']:.4f}")
+    print(f"  steps             {summary['steps']}  (simulated {summary['simulated_time_s']:.4f} s)")
+    print(f"  run time          {summary['run_time_s']:.1f} s")
+    print(f"  wrote             {os.path.join(args.out, 'summary.json')}, "
+          f"{os.path.join(args.out, 'state.h5')}, {fig}")
+    return 0
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(prog="jaxdem", description=__doc__)
+    sub = p.add_subparsers(dest="cmd", required=True)
+    c = sub.add_parser("compress", help="compress a polydisperse Hertz packing between moving walls")
+    c.add_argument("config", nargs="?", default=None, help="TOML file (default: built-in)")
+    c.add_argument("--out", default="runs/compress", help="output folder")
+    c.set_defaults(fn=cmd_compress)
+    args = p.parse_args(argv)
+    from jaxdem.validation import ConfigError
+    try:
+        return args.fn(args)
+    except ConfigError as exc:
+        print(f"jaxdem: configuration error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,9 @@
+"""Contact laws: small pure functions of pair geometry, material parameters and history."""
+from jaxdem.contacts.geometry import ContactGeometry, ContactResult, PairHistory
+from jaxdem.contacts.hill import HillParams, hill_contact
+from jaxdem.contacts.linear import LinearParams, linear_contact
+
+DRY, RUPTURED, WET = 0, 1, 2
+
+__all__ = ["ContactGeometry", "ContactResult", "PairHistory", "HillParams", "hill_contact",
+           "LinearParams", "linear_contact", "DRY", "RUPTURED", "WET"]

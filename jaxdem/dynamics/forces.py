@@ -1,0 +1,169 @@
+"""Contact force evaluation: every pair list and every wall, summed per body.
+
+Only the kernels a scene uses are traced: the pair loop is over `scene.interactions`, the
+plane and cylinder kernels exist only when the system has planes / cylinders (static shapes).
+"""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from jaxdem.contacts.geometry import ContactGeometry, PairHistory, ball_ball, safe_norm
+from jaxdem.contacts.hill import hill_contact
+from jaxdem.contacts.linear import LinearParams, linear_contact
+from jaxdem.neighbors.pairs import PairList
+from jaxdem.tree import pytree
+
+
+@pytree
+class ContactSums:
+    """Per-body force (N,3), moment (N,3), stiffness (N,2) [translational, rotational]; and
+    scalars: strain energy, slip and damping dissipation, moisture work of this step."""
+    force: jax.Array
+    moment: jax.Array
+    stiffness: jax.Array
+    strain: jax.Array
+    slip: jax.Array
+    damping: jax.Array
+    moisture: jax.Array
+
+    @staticmethod
+    def zeros(n, dtype):
+        z = jnp.zeros((), dtype)
+        return ContactSums(jnp.zeros((n, 3), dtype), jnp.zeros((n, 3), dtype),
+                           jnp.zeros((n, 2), dtype), z, z, z, z)
+
+    def __add__(self, o):
+        return jax.tree_util.tree_map(jnp.add, self, o)
+
+
+def _pair_contacts(inter, params, plist: PairList, b, dt, near_gap):
+    n = b.n
+    i, j = plist.idx[0], plist.idx[1]
+    valid = (i < n) & (j < n)
+    ic, jc = jnp.clip(i, 0, n - 1), jnp.clip(j, 0, n - 1)
+    g = ball_ball(b.position[ic], b.position[jc], b.radius[ic], b.radius[jc], b.velocity[ic],
+                  b.velocity[jc], b.omega[ic], b.omega[jc], valid)
+    if inter.law == "hill":
+        res = hill_contact(g, plist.history, b.radius[ic], b.radius[jc], b.young[ic], b.young[jc],
+                           b.poisson[ic], b.poisson[jc], b.mass[ic], b.mass[jc], params, dt,
+                           wet=inter.wet, dashpot=inter.dashpot, near_gap=near_gap)
+    else:
+        res = linear_contact(g, plist.history, b.radius[ic], b.radius[jc], params, dt,
+                             near_gap=near_gap)
+    f2 = res.force
+    k_t = res.stiffness_n + res.stiffness_s
+    k_r1 = res.stiffness_s * jnp.sum(g.arm1**2, -1)
+    k_r2 = res.stiffness_s * jnp.sum(g.arm2**2, -1)
+    # one scatter for both ends: columns force(3), moment(3), k_tran, k_rot
+    v1 = jnp.concatenate([-f2, jnp.cross(g.arm1, -f2), k_t[:, None], k_r1[:, None]], axis=1)
+    v2 = jnp.concatenate([f2, jnp.cross(g.arm2, f2), k_t[:, None], k_r2[:, None]], axis=1)
+    ids = jnp.concatenate([jnp.where(valid, i, n), jnp.where(valid, j, n)])
+    tot = jax.ops.segment_sum(jnp.concatenate([v1, v2]), ids, num_segments=n + 1)[:n]
+    sums = ContactSums(tot[:, 0:3], tot[:, 3:6], tot[:, 6:8], jnp.sum(res.strain),
+                       jnp.sum(res.slip), jnp.sum(res.damping),
+                       jnp.sum(res.moisture_power) * dt)
+    return sums, PairList(plist.idx, res.history), res
+
+
+def _plane_geometry(b, w):
+    rel = b.position[:, None, :] - w.point[None]
+    s = jnp.sum(rel * w.normal[None], -1)
+    u = jnp.sum(rel * w.axis_u[None], -1)
+    v = jnp.sum(rel * w.axis_v[None], -1)
+    r = b.radius[:, None]
+    inside = (jnp.abs(u) <= w.half_u[None]) & (jnp.abs(v) <= w.half_v[None])
+    valid = inside & (s > 0)
+    gap = s - r
+    n = jnp.broadcast_to(w.normal[None], rel.shape)
+    xc = b.position[:, None, :] - (r + 0.5 * gap)[..., None] * n
+    arm2 = xc - b.position[:, None, :]
+    v_wall = jnp.broadcast_to(w.velocity[None], rel.shape)
+    vrel = b.velocity[:, None, :] + jnp.cross(b.omega[:, None, :], arm2) - v_wall
+    crossed = inside & (s <= 0)
+    return ContactGeometry(n, gap, xc, vrel, xc - w.point[None], arm2, valid), v_wall, crossed
+
+
+def _cylinder_geometry(b, w):
+    rel = b.position[:, None, :] - w.center[None]
+    z = jnp.sum(rel * w.axis[None], -1)
+    radial = rel - z[..., None] * w.axis[None]
+    rr = safe_norm(radial)
+    rhat = radial / jnp.where(rr > 0, rr, 1.0)[..., None]
+    rc = w.radius[None]
+    r = b.radius[:, None]
+    inside = jnp.abs(z) <= w.half_height[None]
+    valid = inside & (rr < rc) & (rr > 0)
+    gap = (rc - rr) - r
+    n = -rhat
+    xc = b.position[:, None, :] - (r + 0.5 * gap)[..., None] * n
+    arm2 = xc - b.position[:, None, :]
+    v_wall = w.cyl_velocity[None] + w.radial_velocity[None, :, None] * rhat
+    vrel = b.velocity[:, None, :] + jnp.cross(b.omega[:, None, :], arm2) - v_wall
+    crossed = inside & (rr >= rc)
+    return ContactGeometry(n, gap, xc, vrel, xc - w.center[None], arm2, valid), v_wall, rhat, crossed
+
+
+def _wall_contacts(geom, hist: PairHistory, b, emod, krat, fric, dt, near_gap):
+    """Linear ball-facet law on the (N, W) grid of ball-wall slots."""
+    n_b, n_w = geom.gap.shape
+    flat = jax.tree_util.tree_map(lambda a: a.reshape((n_b * n_w,) + a.shape[2:]), geom)
+    h = jax.tree_util.tree_map(lambda a: a.reshape((n_b * n_w,) + a.shape[2:]), hist)
+    r = jnp.broadcast_to(b.radius[:, None], (n_b, n_w)).reshape(-1)
+    p = LinearParams(*(jnp.broadcast_to(a[None], (n_b, n_w)).reshape(-1) for a in (emod, krat, fric)))
+    res = linear_contact(flat, h, r, r, p, dt, facet=True, near_gap=near_gap)
+    unflat = lambda a: a.reshape((n_b, n_w) + a.shape[1:])
+    return jax.tree_util.tree_map(unflat, res)
+
+
+def _wall_sums(res, geom, dt):
+    f = res.force                                   # on the ball, (N, W, 3)
+    k_t = res.stiffness_n + res.stiffness_s
+    k_r = res.stiffness_s * jnp.sum(geom.arm2**2, -1)
+    return ContactSums(jnp.sum(f, 1), jnp.sum(jnp.cross(geom.arm2, f), 1),
+                       jnp.stack([jnp.sum(k_t, 1), jnp.sum(k_r, 1)], -1), jnp.sum(res.strain),
+                       jnp.sum(res.slip), jnp.zeros_like(jnp.sum(res.slip)),
+                       jnp.zeros_like(jnp.sum(res.slip)))
+
+
+def evaluate_contacts(scene, system, dt):
+    """All contact forces at the current positions, using relative-motion increments over
+    `dt` for the incremental shear laws. Returns (system with new histories and wall
+    outputs, ContactSums, wall_power, crossed) where wall_power is the power the walls put
+    into the bodies (W) and crossed (N,) flags balls whose centres passed through a wall."""
+    b = system.bodies
+    dtype = b.position.dtype
+    sums = ContactSums.zeros(b.n, dtype)
+    new_pairs = []
+    for inter, params, plist in zip(scene.interactions, system.params, system.pairs):
+        s, plist, _ = _pair_contacts(inter, params, plist, b, dt, scene.skin)
+        sums = sums + s
+        new_pairs.append(plist)
+    w = system.walls
+    crossed = jnp.zeros((b.n,), bool)
+    power = jnp.zeros((), dtype)
+    plane_hist, cyl_hist = system.plane_history, system.cyl_history
+    if w.n_planes:
+        geom, v_wall, cr = _plane_geometry(b, w)
+        res = _wall_contacts(geom, plane_hist, b, w.plane_emod, w.plane_krat, w.plane_fric, dt,
+                             scene.skin)
+        sums = sums + _wall_sums(res, geom, dt)
+        plane_hist = res.history
+        power = power + jnp.sum(res.force * v_wall)
+        kn_active = jnp.where(res.active, res.stiffness_n, 0.0)
+        w = w.replace(plane_force=-jnp.sum(res.force, 0), plane_kn=jnp.sum(kn_active, 0))
+        crossed = crossed | jnp.any(cr, 1)
+    if w.n_cylinders:
+        geom, v_wall, rhat, cr = _cylinder_geometry(b, w)
+        res = _wall_contacts(geom, cyl_hist, b, w.cyl_emod, w.cyl_krat, w.cyl_fric, dt,
+                             scene.skin)
+        sums = sums + _wall_sums(res, geom, dt)
+        cyl_hist = res.history
+        power = power + jnp.sum(res.force * v_wall)
+        w = w.replace(cyl_force=-jnp.sum(res.force, 0),
+                      cyl_radial=-jnp.sum(jnp.sum(res.force * rhat, -1), 0),
+                      cyl_kn=jnp.sum(jnp.where(res.active, res.stiffness_n, 0.0), 0))
+        crossed = crossed | jnp.any(cr, 1)
+    system = system.replace(pairs=tuple(new_pairs), walls=w, plane_history=plane_hist,
+                            cyl_history=cyl_hist)
+    return system, sums, power, crossed

@@ -1,0 +1,106 @@
+"""The time step, built from a static Scene: `step = make_step(scene)`, a pure function
+System -> System that jit, vmap, scan and grad all accept."""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from jaxdem.dynamics.forces import evaluate_contacts
+from jaxdem.dynamics.integrate import advance_motion, kinetic_energy
+from jaxdem.dynamics.timestep import auto_timestep
+
+OK, NAN, ENERGY, LEFT_DOMAIN, CROSSED_WALL, TOO_FAST = range(6)
+STATUS_TEXT = {OK: "ok", NAN: "non-finite position or velocity",
+               ENERGY: "kinetic energy grew beyond the energy put into the system",
+               LEFT_DOMAIN: "body left the scene domain (it escaped every wall)",
+               CROSSED_WALL: "body centre passed through a wall",
+               TOO_FAST: "a body moves more than half the neighbor skin in one step"}
+
+
+def move_walls(w, dt):
+    return w.replace(point=w.point + w.velocity * dt, center=w.center + w.cyl_velocity * dt,
+                     radius=w.radius + w.radial_velocity * dt)
+
+
+def _wall_speed(w):
+    s = jnp.zeros((), w.point.dtype)
+    if w.n_planes:
+        s = jnp.maximum(s, jnp.max(jnp.linalg.norm(w.velocity, axis=-1)))
+    if w.n_cylinders:
+        s = jnp.maximum(s, jnp.max(jnp.linalg.norm(w.cyl_velocity, axis=-1) + jnp.abs(w.radial_velocity)))
+    return s
+
+
+def _resultants(system, sums, b):
+    ext = b.applied_force + b.mass[:, None] * system.gravity[None]
+    return b.replace(force=sums.force + ext, moment=sums.moment + b.applied_moment), ext
+
+
+def _next_dt(scene, system, b, stiffness):
+    if scene.timestep.mode == "fixed":
+        return system.dt
+    return auto_timestep(scene.timestep, b, stiffness, _wall_speed(system.walls))
+
+
+def initialize(scene, system):
+    """Evaluate contacts at the initial positions (no shear increment) and open the ledger."""
+    system, sums, _, _ = evaluate_contacts(scene, system, jnp.zeros((), system.dt.dtype))
+    b, _ = _resultants(system, sums, system.bodies)
+    ke = kinetic_energy(b, b.velocity, b.omega)
+    e = system.energy.replace(kinetic=ke, strain=sums.strain, initial=ke + sums.strain)
+    system = system.replace(bodies=b, strain=sums.strain, stiffness=sums.stiffness, energy=e)
+    return system.replace(dt=_next_dt(scene, system, b, sums.stiffness))
+
+
+def refresh(scene, system):
+    """Re-evaluate contacts after the caller changed the state (e.g. make_wet, a new
+    friction): forces, stiffnesses and dt follow; the ledger books the jump in stored
+    energy as energy put in, so the balance still closes."""
+    system, sums, _, _ = evaluate_contacts(scene, system, jnp.zeros((), system.dt.dtype))
+    b, _ = _resultants(system, sums, system.bodies)
+    e = system.energy
+    e = e.replace(initial=e.initial + sums.strain - system.strain, strain=sums.strain)
+    system = system.replace(bodies=b, strain=sums.strain, stiffness=sums.stiffness, energy=e)
+    return system.replace(dt=_next_dt(scene, system, b, sums.stiffness))
+
+
+def make_step(scene):
+    def step(system):
+        dt = system.dt
+        b, v_mid, w_mid, damp_work, constraint_power = advance_motion(
+            system.bodies, dt, scene.local_damping)
+        ke = kinetic_energy(b, v_mid, w_mid)
+        moved = system.replace(bodies=b, walls=move_walls(system.walls, dt))
+        moved, sums, wall_power, crossed = evaluate_contacts(scene, moved, dt)
+        ext_power = jnp.sum((system.bodies.applied_force + b.mass[:, None] * system.gravity) * v_mid)
+        b, _ = _resultants(moved, sums, b)
+        e = system.energy
+        e = e.replace(kinetic=ke, strain=system.strain, slip=e.slip + sums.slip,
+                      damping=e.damping + damp_work + sums.damping,
+                      boundary=e.boundary + (wall_power + ext_power + constraint_power) * dt,
+                      moisture=e.moisture + sums.moisture)
+        out = moved.replace(bodies=b, strain=sums.strain, stiffness=sums.stiffness,
+                            time=system.time + dt, step=system.step + 1, energy=e)
+        return out.replace(dt=_next_dt(scene, out, b, sums.stiffness)), crossed
+    return step
+
+
+def stability_status(scene, system, crossed):
+    """(code, body): the first problem found after a step, or (OK, -1)."""
+    b = system.bodies
+    finite = jnp.all(jnp.isfinite(b.position), 1) & jnp.all(jnp.isfinite(b.velocity), 1)
+    lo = jnp.asarray(scene.domain_lo, b.position.dtype)
+    hi = jnp.asarray(scene.domain_hi, b.position.dtype)
+    outside = jnp.any((b.position < lo) | (b.position > hi), 1) & finite
+    e = system.energy
+    ke_body = 0.5 * b.mass * jnp.sum(b.velocity**2, -1)
+    blown = e.kinetic > scene.energy_factor * jnp.maximum(e.available(), 0.0) + scene.energy_floor
+    code = jnp.where(~jnp.all(finite), NAN,
+           jnp.where(jnp.any(outside), LEFT_DOMAIN,
+           jnp.where(jnp.any(crossed), CROSSED_WALL,
+           jnp.where(blown, ENERGY, OK))))
+    body = jnp.where(code == NAN, jnp.argmin(finite),
+           jnp.where(code == LEFT_DOMAIN, jnp.argmax(outside),
+           jnp.where(code == CROSSED_WALL, jnp.argmax(crossed),
+           jnp.where(code == ENERGY, jnp.argmax(ke_body), -1))))
+    return code.astype(jnp.int32), body.astype(jnp.int32)

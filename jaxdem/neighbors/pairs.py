@@ -1,0 +1,149 @@
+"""Candidate pairs from jax-md neighbor lists, and per-contact history that survives rebuilds.
+
+Policy (see README, "Neighbor lists"):
+* one jax-md OrderedSparse list (i < j) per pair interaction, cutoff = the largest possible
+  R_i + R_j of the two groups (+ rupture range on wet scenes) and skin `dr_threshold`;
+  the contact test itself is the real gap R_i + R_j - d > 0 inside the law;
+* inside a compiled chunk the list is fixed; each step first checks (for every member of a
+  vmapped batch at once) that no body has moved more than skin/2 from where the list was
+  built. When one has, the chunk stops *before* computing forces, the host rebuilds all
+  lists, and the chunk goes on. No `lax.cond` rebuild inside vmap, never a missed contact;
+* a rebuild that overflows the capacity is thrown away and the list reallocated (larger) on
+  the host before any force is computed from it;
+* history (shear force, moisture state) moves to the new slots by pair identity (i, j).
+"""
+from __future__ import annotations
+
+import dataclasses
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxdem.contacts.geometry import PairHistory
+from jaxdem.tree import pytree
+
+
+@pytree
+class PairList:
+    """idx (2, P) int32 pairs (i, j) with i < j; empty slots hold N. history per slot."""
+    idx: jax.Array
+    history: PairHistory
+
+
+def _lex_less(ai, aj, bi, bj):
+    return (ai < bi) | ((ai == bi) & (aj < bj))
+
+
+def remap_history(old: PairList, new_idx, n_bodies) -> PairList:
+    """Carry history from `old` slots to `new_idx` slots with the same (i, j).
+
+    Sort the old pairs once, then a vectorised binary search finds every new pair: static
+    shapes, O(P log P), and no 64-bit keys (N^2 overflows int32 past 46k bodies)."""
+    oi, oj = old.idx[0], old.idx[1]
+    order = jnp.lexsort((oj, oi))
+    si, sj = oi[order], oj[order]
+    ni, nj = new_idx[0], new_idx[1]
+    p_old = si.shape[0]
+    lo = jnp.zeros(ni.shape, jnp.int32)
+    hi = jnp.full(ni.shape, p_old, jnp.int32)
+    steps = max(1, int(np.ceil(np.log2(p_old + 1))) + 1)
+
+    def body(_, lh):
+        lo, hi = lh
+        mid = (lo + hi) // 2
+        mc = jnp.clip(mid, 0, p_old - 1)
+        less = _lex_less(si[mc], sj[mc], ni, nj) & (mid < hi)
+        return jnp.where(less, mid + 1, lo), jnp.where(less, hi, mid)
+
+    lo, _ = jax.lax.fori_loop(0, steps, body, (lo, hi))
+    pos = jnp.clip(lo, 0, p_old - 1)
+    found = (lo < p_old) & (si[pos] == ni) & (sj[pos] == nj) & (ni < n_bodies)
+    src = order[pos]
+
+    def take(h):
+        g = h[src]
+        mask = found.reshape(found.shape + (1,) * (g.ndim - 1))
+        return jnp.where(mask, g, jnp.zeros_like(g))
+
+    return PairList(new_idx, jax.tree_util.tree_map(take, old.history))
+
+
+def brute_force_pairs(position, radius, group=None, groups=(0, 0)):
+    """Reference contact set by all pairs (numpy): {(i, j): gap} for i < j with gap < 0."""
+    x = np.asarray(position)
+    r = np.asarray(radius)
+    d = np.linalg.norm(x[:, None] - x[None], axis=-1)
+    gap = d - r[:, None] - r[None]
+    i, j = np.nonzero(np.triu(gap < 0, 1))
+    if group is not None:
+        g = np.asarray(group)
+        a, b = groups
+        keep = ((g[i] == a) & (g[j] == b)) | ((g[i] == b) & (g[j] == a))
+        i, j = i[keep], j[keep]
+    return {(int(p), int(q)): float(gap[p, q]) for p, q in zip(i, j)}
+
+
+class PairFinder:
+    """Host-side wrapper of one jax-md OrderedSparse neighbor list.
+
+    `domain_lo/hi`: a box that must contain every body (jax-md assigns cells by truncation,
+    so a body outside aliases onto another cell); it is padded to >= 3 cells per side so
+    jax-md never silently falls back to all-pairs candidates.
+    """
+
+    def __init__(self, domain_lo, domain_hi, r_cutoff, skin, group=None, groups=(0, 0),
+                 capacity_multiplier=1.5, exclude_mask=None):
+        from jax_md import partition, space  # heavy import, only where lists are built
+
+        self.lo = np.asarray(domain_lo, float)
+        self.r_cutoff = float(r_cutoff)
+        self.skin = float(skin)
+        cutoff = self.r_cutoff + self.skin
+        size = np.maximum(np.asarray(domain_hi, float) - self.lo, 3.05 * cutoff)
+        self.box = size
+        disp, _ = space.free()
+        mask_fn = None
+        if group is not None:
+            g = jnp.asarray(np.asarray(group, np.int32))
+            a, b = groups
+
+            def mask_fn(idx):
+                n = idx.shape[0]
+                gi = g[:, None]
+                gj = g[jnp.clip(idx, 0, n - 1)]
+                ok = ((gi == a) & (gj == b)) | ((gi == b) & (gj == a))
+                return jnp.where(ok, idx, n)
+        kw = dict(format=partition.NeighborListFormat.OrderedSparse, custom_mask_function=mask_fn,
+                  capacity_multiplier=capacity_multiplier)
+        self._fns = partition.neighbor_list(disp, jnp.asarray(size), self.r_cutoff,
+                                            dr_threshold=self.skin, **kw)
+        # same cutoff, dr_threshold 0: its update always rebuilds (the skin check is ours)
+        self._rebuild_fns = partition.neighbor_list(disp, jnp.asarray(size), cutoff,
+                                                    dr_threshold=0.0, **kw)
+        self._rebuild = jax.jit(jax.vmap(self._rebuild_fns.update, in_axes=(0, 0)))
+        self._rebuild_from = jax.jit(jax.vmap(self._rebuild_fns.update, in_axes=(0, None)))
+
+    def shift(self, x):
+        return x - jnp.asarray(self.lo, x.dtype)
+
+    def allocate(self, xs, extra_capacity=0):
+        """Batched positions (B, N, 3) -> batched NeighborList, grown until no member overflows.
+
+        Every member shares one capacity (the static fields of a vmapped list must agree):
+        the template is allocated on one member and grown from whichever overflowed."""
+        xs = self.shift(xs)
+        k, extra = 0, extra_capacity
+        while True:
+            template = self._fns.allocate(xs[k], extra_capacity=extra)
+            nbrs = self._rebuild_from(xs, template)
+            over = np.asarray(nbrs.did_buffer_overflow).astype(bool)
+            if not over.any():
+                return nbrs
+            k, extra = int(np.argmax(over)), max(2 * extra, 1)
+
+    def rebuild(self, xs, nbrs):
+        """Rebuild at the current capacity; returns (nbrs, overflowed)."""
+        new = self._rebuild(self.shift(xs), nbrs)
+        return new, bool(np.any(np.asarray(new.did_buffer_overflow)))

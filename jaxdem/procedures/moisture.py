@@ -1,0 +1,55 @@
+"""Wetting (PFC hill `make_wet gap g_m`): every grain pair within the gap becomes wet."""
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+
+from jaxdem import validation as V
+from jaxdem.contacts.geometry import ball_ball
+from jaxdem.contacts.hill import DRY, WET, HillParams
+
+
+def make_wet(sim, suction, gap, interaction=0):
+    """Assign suction psi (Pa) to a Simulation's hill interaction and wet every pair within
+    `gap` (m); contacts formed later stay dry. Checks on the host, then applies the pure
+    `wet_contacts` to every batch member and re-evaluates the forces."""
+    check_wet(sim.systems, sim.scene, suction, gap, interaction)
+    sim.apply(lambda s: wet_contacts(s, suction, gap, interaction))
+
+
+def check_wet(system, scene, suction, gap, interaction=0):
+    """The scene's interaction must be declared wet (its pair-list cutoff then covers the
+    rupture range) and the wetting gap must lie below the rupture distance."""
+    V.check_nonnegative("suction", suction)
+    V.check_nonnegative("gap", gap)
+    inter = scene.interactions[interaction]
+    if not inter.wet:
+        raise V.ConfigError(f"make_wet: interaction '{inter.name}' is not declared wet=True in the "
+                            "scene, so its kernel has no suction branch")
+    p = system.params[interaction]
+    if not isinstance(p, HillParams):
+        raise V.ConfigError("make_wet applies to hill interactions only")
+    reach = float(np.min(np.asarray(p.rupture))) * float(np.min(np.asarray(system.bodies.radius)))
+    if gap > reach:
+        raise V.ConfigError(f"gap {gap} m exceeds the rupture distance of the smallest grains "
+                            f"({reach} m): wet bridges would rupture at once")
+
+
+def wet_contacts(system, suction, gap, interaction=0):
+    """Pure: suction on, moisture state WET for pairs with gap <= `gap`, DRY otherwise."""
+    p = system.params[interaction]
+    plist = system.pairs[interaction]
+    b = system.bodies
+    n = b.n
+    i, j = plist.idx[0], plist.idx[1]
+    valid = (i < n) & (j < n)
+    ic, jc = jnp.clip(i, 0, n - 1), jnp.clip(j, 0, n - 1)
+    g = ball_ball(b.position[ic], b.position[jc], b.radius[ic], b.radius[jc], b.velocity[ic],
+                  b.velocity[jc], b.omega[ic], b.omega[jc], valid)
+    wet = valid & (g.gap <= gap)
+    h = plist.history.replace(moisture=jnp.where(wet, WET, DRY).astype(jnp.int32))
+    pairs = list(system.pairs)
+    pairs[interaction] = plist.replace(history=h)
+    params = list(system.params)
+    params[interaction] = p.replace(suction=jnp.asarray(suction, p.suction.dtype))
+    return system.replace(pairs=tuple(pairs), params=tuple(params))

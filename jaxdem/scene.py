@@ -1,0 +1,211 @@
+"""Scenes (static, hashable: what is traced) and systems (dynamic pytrees: what flows).
+
+A `Scene` lists the interactions present; the step function is built from it, so a
+grain-only dry scene never traces suction, bonds or walls it does not have. A `System`
+holds every number that changes or may be differentiated / vmapped: body state, walls,
+pair lists with history, contact parameters, the timestep and the energy ledger.
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Tuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxdem.bodies.spheres import GRAIN, Spheres
+from jaxdem.bodies.walls import Walls, no_walls
+from jaxdem.contacts.geometry import PairHistory
+from jaxdem.contacts.hill import HillParams
+from jaxdem.contacts.linear import LinearParams
+from jaxdem.neighbors.pairs import PairList
+from jaxdem.tree import pytree
+from jaxdem import validation as V
+
+LAWS = ("hill", "linear")
+
+
+@dataclasses.dataclass(frozen=True)
+class PairInteraction:
+    """One kind of unbonded ball-ball contact: the law used between bodies of `groups`.
+    `wet` traces the suction branch of hill, `dashpot` its viscous damping."""
+    name: str
+    law: str = "hill"
+    groups: Tuple[int, int] = (GRAIN, GRAIN)
+    wet: bool = False
+    dashpot: bool = False
+
+    def __post_init__(self):
+        V.check_choice(f"interaction '{self.name}'.law", self.law, LAWS)
+        if self.law != "hill" and (self.wet or self.dashpot):
+            raise V.ConfigError(f"interaction '{self.name}': wet/dashpot apply to the hill law only")
+
+
+@dataclasses.dataclass(frozen=True)
+class TimestepPolicy:
+    """mode 'fixed' keeps System.dt; 'auto' sets every step
+    dt = min(safety * min_i sqrt(m_i / sum k), kinematic * R_min / v_max, dt_max)
+    from the tangent stiffnesses of the last force evaluation (PFC's stiffness constraint
+    plus a kinematic one so a fresh, still-soft Hertz contact cannot be overrun)."""
+    mode: str = "auto"
+    safety: float = 0.8
+    kinematic: float = 0.02
+    dt_max: float = 1e-4
+
+    def __post_init__(self):
+        V.check_choice("timestep.mode", self.mode, ("fixed", "auto"))
+        V.check_range("timestep.safety", self.safety, 0.0, 1.0, lo_open=True)
+        V.check_positive("timestep.kinematic", self.kinematic)
+        V.check_positive("timestep.dt_max", self.dt_max)
+
+
+@dataclasses.dataclass(frozen=True)
+class Scene:
+    """Static description. domain_lo/hi must contain every body for the whole run; skin is
+    the neighbor-list skin (m); energy_factor bounds kinetic energy by that multiple of the
+    energy that has entered the system (instability check)."""
+    interactions: Tuple[PairInteraction, ...]
+    domain_lo: Tuple[float, float, float]
+    domain_hi: Tuple[float, float, float]
+    skin: float
+    timestep: TimestepPolicy = TimestepPolicy()
+    local_damping: bool = False
+    energy_factor: float = 2.0
+    energy_floor: float = 1e-20
+
+    def __post_init__(self):
+        lo, hi = np.asarray(self.domain_lo, float), np.asarray(self.domain_hi, float)
+        if lo.shape != (3,) or hi.shape != (3,) or np.any(hi <= lo):
+            raise V.ConfigError(f"scene.domain: need hi > lo on all 3 axes; got {lo}, {hi}")
+        V.check_positive("scene.skin", self.skin)
+        V.check_range("scene.energy_factor", self.energy_factor, lo=1.0)
+        names = [i.name for i in self.interactions]
+        if len(set(names)) != len(names):
+            raise V.ConfigError(f"scene.interactions: duplicate names {names}")
+        pairs = [tuple(sorted(i.groups)) for i in self.interactions]
+        if len(set(pairs)) != len(pairs):
+            raise V.ConfigError(f"scene.interactions: two laws for the same group pair {pairs}")
+
+    @property
+    def wet(self) -> bool:
+        return any(i.wet for i in self.interactions)
+
+
+@pytree
+class Energy:
+    """Energy ledger (J). kinetic, strain: at the last completed integer time; slip,
+    damping: dissipated so far; boundary: work done on the bodies by walls, applied
+    forces, gravity and prescribed velocities; moisture: work done by suction forces;
+    initial: kinetic + strain when the system was made."""
+    kinetic: jax.Array
+    strain: jax.Array
+    slip: jax.Array
+    damping: jax.Array
+    boundary: jax.Array
+    moisture: jax.Array
+    initial: jax.Array
+
+    def available(self):
+        return self.initial + self.boundary + self.moisture
+
+    def balance(self):
+        """kinetic + strain + dissipated - (initial + work in): zero for an exact integrator."""
+        return (self.kinetic + self.strain + self.slip + self.damping) - self.available()
+
+
+@pytree
+class System:
+    """Dynamic state of one specimen (add a leading axis for a vmapped batch).
+
+    pairs / params: one PairList and one HillParams|LinearParams per scene interaction.
+    plane_history (N,P) and cyl_history (N,C): ball-wall contact history.
+    x_ref (N,3): positions when the pair lists were built. stiffness (N,2): per-body sum
+    of translational / rotational contact stiffness from the last force evaluation.
+    strain: stored contact energy at the current positions.
+    """
+    bodies: Spheres
+    walls: Walls
+    pairs: tuple
+    params: tuple
+    plane_history: PairHistory
+    cyl_history: PairHistory
+    x_ref: jax.Array
+    stiffness: jax.Array
+    strain: jax.Array
+    gravity: jax.Array
+    dt: jax.Array
+    time: jax.Array
+    step: jax.Array
+    energy: Energy
+
+
+def hill_params(fric=0.4, suction=0.0, damp=0.0, rupture=2.0, dtype=jnp.float64) -> HillParams:
+    V.check_nonnegative("hill.fric", fric)
+    V.check_nonnegative("hill.suction", suction)
+    V.check_range("hill.damp", damp, 0.0, 1.0)
+    V.check_positive("hill.rupture", rupture)
+    a = lambda v: jnp.asarray(v, dtype)
+    return HillParams(a(fric), a(suction), a(damp), a(rupture))
+
+
+def linear_params(emod, krat=0.0, fric=0.0, dtype=jnp.float64) -> LinearParams:
+    V.check_nonnegative("linear.emod", emod)
+    V.check_nonnegative("linear.krat", krat)
+    V.check_nonnegative("linear.fric", fric)
+    a = lambda v: jnp.asarray(v, dtype)
+    return LinearParams(a(emod), a(krat), a(fric))
+
+
+def interaction_cutoff(inter: PairInteraction, bodies: Spheres, params) -> float:
+    """Largest centre distance at which a pair of this interaction can interact."""
+    r = np.asarray(bodies.radius)
+    g = np.asarray(bodies.group)
+    ra = r[g == inter.groups[0]].max(initial=0.0)
+    rb = r[g == inter.groups[1]].max(initial=0.0)
+    cut = ra + rb
+    if inter.wet:  # a bridge holds out to g_r = c_r * min(R1, R2) <= c_r * min(ra, rb)
+        cut += float(np.max(np.asarray(params.rupture))) * min(ra, rb)
+    return float(cut)
+
+
+def check_system_inputs(scene: Scene, bodies: Spheres, walls: Walls, params):
+    """Bad input fails here, before compilation."""
+    if len(params) != len(scene.interactions):
+        raise V.ConfigError(f"params: need one entry per interaction "
+                            f"({len(scene.interactions)}), got {len(params)}")
+    for inter, p in zip(scene.interactions, params):
+        want = HillParams if inter.law == "hill" else LinearParams
+        if not isinstance(p, want):
+            raise V.ConfigError(f"params for '{inter.name}' must be {want.__name__}")
+    x = V.check_finite("bodies.position", bodies.position)
+    lo, hi = np.asarray(scene.domain_lo), np.asarray(scene.domain_hi)
+    out = np.any((x < lo) | (x > hi), axis=1)
+    if out.any():
+        k = int(np.argmax(out))
+        raise V.ConfigError(f"bodies.position: body {k} at {x[k]} lies outside the scene domain "
+                            f"[{lo}, {hi}]")
+
+
+def make_system(scene: Scene, bodies: Spheres, walls: Walls | None = None, params=(),
+                dt=1e-6, gravity=(0.0, 0.0, 0.0)) -> System:
+    """Assemble a System with empty pair lists (the simulation driver fills them)."""
+    walls = no_walls(bodies.position.dtype) if walls is None else walls
+    check_system_inputs(scene, bodies, walls, params)
+    V.check_positive("dt", dt)
+    dtype = bodies.position.dtype
+    n = bodies.n
+    zero = jnp.zeros((), dtype)
+    pairs = tuple(PairList(jnp.full((2, 0), n, jnp.int32), PairHistory.zeros(0, dtype))
+                  for _ in scene.interactions)
+    return System(bodies=bodies, walls=walls, pairs=pairs, params=tuple(params),
+                  plane_history=_wall_history(n, walls.n_planes, dtype),
+                  cyl_history=_wall_history(n, walls.n_cylinders, dtype),
+                  x_ref=bodies.position, stiffness=jnp.zeros((n, 2), dtype), strain=zero,
+                  gravity=jnp.asarray(gravity, dtype), dt=jnp.asarray(dt, dtype), time=zero,
+                  step=jnp.zeros((), jnp.int32),
+                  energy=Energy(zero, zero, zero, zero, zero, zero, zero))
+
+
+def _wall_history(n, w, dtype):
+    return PairHistory(jnp.zeros((n, w, 3), dtype), jnp.zeros((n, w), jnp.int32))

@@ -1,0 +1,235 @@
+"""Running a scene: compiled chunks of steps, with neighbor maintenance between chunks.
+
+`Simulation` is the host-side driver: it owns the jax-md lists, runs `lax.while_loop`
+chunks of a vmapped step (a single specimen is a batch of one), stops a chunk early when
+any member needs a new pair list or became unstable, rebuilds (reallocating on overflow),
+and raises `InstabilityError` with the step and the body. `rollout` is the pure,
+differentiable path: a `lax.scan` over a fixed pair list.
+"""
+from __future__ import annotations
+
+import sys
+import time
+from functools import lru_cache, partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxdem.bodies.spheres import GRAIN
+from jaxdem.dynamics.integrate import advance_motion
+from jaxdem.dynamics.step import (OK, STATUS_TEXT, TOO_FAST, initialize, make_step, refresh,
+                                  stability_status)
+from jaxdem.contacts.geometry import PairHistory
+from jaxdem.neighbors.pairs import PairFinder, PairList, remap_history
+from jaxdem.scene import interaction_cutoff
+
+
+class InstabilityError(RuntimeError):
+    def __init__(self, kind, code, step, body, member):
+        self.kind, self.code, self.step, self.body, self.member = kind, code, step, body, member
+        where = f" (batch member {member})" if member is not None else ""
+        super().__init__(f"instability at step {step}{where}: {kind}; body {body}")
+
+
+def guard_ok(scene, system):
+    """True while the next step keeps every body within skin/2 of where the lists were built."""
+    b, *_ = advance_motion(system.bodies, system.dt, scene.local_damping)
+    disp2 = jnp.max(jnp.sum((b.position - system.x_ref) ** 2, -1))
+    return disp2 <= (0.5 * scene.skin) ** 2
+
+
+@lru_cache(maxsize=None)
+def _compiled(scene, record_fn, chunk):
+    step = make_step(scene)
+    vstep = jax.vmap(step)
+    vstatus = jax.vmap(partial(stability_status, scene))
+    vguard = jax.vmap(partial(guard_ok, scene))
+    vrecord = jax.vmap(record_fn) if record_fn is not None else None
+
+    @jax.jit
+    def run(systems, n):
+        batch = systems.dt.shape[0]
+        buf = None
+        if vrecord is not None:
+            shapes = jax.eval_shape(vrecord, systems)
+            buf = jax.tree_util.tree_map(lambda s: jnp.zeros((chunk,) + s.shape, s.dtype), shapes)
+        code0 = jnp.zeros((batch,), jnp.int32)
+        body0 = jnp.full((batch,), -1, jnp.int32)
+
+        def cond(c):
+            i, s, code, _, _ = c
+            return (i < n) & jnp.all(code == OK) & jnp.all(vguard(s))
+
+        def body(c):
+            i, s, _, _, buf = c
+            s, crossed = vstep(s)
+            code, bd = vstatus(s, crossed)
+            if buf is not None:
+                rec = vrecord(s)
+                buf = jax.tree_util.tree_map(lambda b, r: b.at[i].set(r), buf, rec)
+            return i + 1, s, code, bd, buf
+
+        i, s, code, bd, buf = jax.lax.while_loop(cond, body, (jnp.zeros((), jnp.int32), systems,
+                                                               code0, body0, buf))
+        return i, s, code, bd, vguard(s), buf
+
+    init = jax.jit(jax.vmap(partial(initialize, scene)))
+    again = jax.jit(jax.vmap(partial(refresh, scene)))
+    return run, init, again
+
+
+@lru_cache(maxsize=None)
+def _remapper(n_bodies):
+    return jax.jit(jax.vmap(partial(remap_history, n_bodies=n_bodies)))
+
+
+def _batched(tree, batched):
+    return tree if batched else jax.tree_util.tree_map(lambda a: a[None], tree)
+
+
+class Simulation:
+    """Drive one System, or a batch with a leading axis (`batched=True`).
+
+    record: optional pure function System -> pytree of arrays, stored every step and
+    returned by `run` as numpy arrays with leading axes (steps, batch).
+    """
+
+    def __init__(self, scene, system, batched=False, record=None, chunk=256,
+                 capacity_multiplier=1.5):
+        self.scene, self.batched, self.record, self.chunk = scene, batched, record, int(chunk)
+        self._run, self._init, self._refresh = _compiled(scene, record, self.chunk)
+        systems = _batched(system, batched)
+        group = np.asarray(systems.bodies.group[0])
+        self.finders = []
+        for inter, params in zip(scene.interactions, systems.params):
+            one = jax.tree_util.tree_map(lambda a: a[0], systems.bodies)
+            cut = max(interaction_cutoff(inter, jax.tree_util.tree_map(lambda a: a[k], systems.bodies),
+                                         jax.tree_util.tree_map(lambda a: a[k], params))
+                      for k in range(systems.dt.shape[0]))
+            in_groups = np.isin(group, inter.groups)
+            needs_mask = not (in_groups.all() and inter.groups[0] == inter.groups[1])
+            self.finders.append(PairFinder(scene.domain_lo, scene.domain_hi, cut, scene.skin,
+                                           group if needs_mask else None, inter.groups,
+                                           capacity_multiplier))
+        xs = systems.bodies.position
+        self.nbrs = [f.allocate(xs) for f in self.finders]
+        self.rebuilds, self.reallocations = 0, 0
+        pairs = tuple(PairList(nb.idx, _blank_history(nb.idx, xs.dtype)) for nb in self.nbrs)
+        remap = _remapper(xs.shape[1])
+        # keep any history the caller supplied (e.g. a loaded material)
+        pairs = tuple(remap(old, nb.idx) if old.idx.shape[-1] else new
+                      for old, nb, new in zip(systems.pairs, self.nbrs, pairs))
+        systems = systems.replace(pairs=pairs, x_ref=xs)
+        self.systems = self._init(systems) if not int(systems.step[0]) else systems
+
+    # -- neighbor maintenance -------------------------------------------------------------
+    def rebuild(self):
+        xs = self.systems.bodies.position
+        remap = _remapper(xs.shape[1])
+        pairs = []
+        for k, f in enumerate(self.finders):
+            new, overflow = f.rebuild(xs, self.nbrs[k])
+            if overflow:
+                new = f.allocate(xs)
+                self.reallocations += 1
+            self.nbrs[k] = new
+            pairs.append(remap(self.systems.pairs[k], new.idx))
+        self.systems = self.systems.replace(pairs=tuple(pairs), x_ref=xs)
+        self.rebuilds += 1
+
+    def apply(self, fn):
+        """Change the state with a pure function System -> System (applied to every member),
+        then re-evaluate contact forces at the current positions."""
+        self.systems = self._refresh(jax.vmap(fn)(self.systems))
+
+    @property
+    def system(self):
+        if self.batched:
+            return self.systems
+        return jax.tree_util.tree_map(lambda a: a[0], self.systems)
+
+    # -- time loop ------------------------------------------------------------------------
+    def run(self, n_steps, progress=False, checkpoint=None, checkpoint_every=None):
+        """Advance n_steps. Returns the recorded pytree (numpy, (steps, batch, ...)) or None.
+        checkpoint: an HDF5 path written every `checkpoint_every` steps and at the end."""
+        done, records = 0, []
+        fresh = True
+        t0, last_print, last_ckpt = time.time(), 0.0, 0
+        while done < n_steps:
+            n = min(self.chunk, n_steps - done)
+            i, s, code, body, guard, buf = self._run(self.systems, jnp.asarray(n, jnp.int32))
+            i = int(i)
+            code = np.asarray(code)
+            if buf is not None and i:
+                records.append(jax.tree_util.tree_map(lambda a: np.asarray(a[:i]), buf))
+            self.systems = s
+            done += i
+            if (code != OK).any():
+                m = int(np.argmax(code != OK))
+                raise InstabilityError(STATUS_TEXT[int(code[m])], int(code[m]),
+                                       int(np.asarray(s.step)[m]), int(np.asarray(body)[m]),
+                                       m if self.batched else None)
+            if not np.asarray(guard).all():
+                if i == 0 and fresh:
+                    m = int(np.argmin(np.asarray(guard)))
+                    raise InstabilityError(STATUS_TEXT[TOO_FAST], TOO_FAST,
+                                           int(np.asarray(s.step)[m]), -1, m if self.batched else None)
+                self.rebuild()
+                fresh = True
+            else:
+                fresh = i == 0
+            if progress and (time.time() - last_print > 2.0 or done >= n_steps):
+                last_print = time.time()
+                _progress(done, n_steps, t0, self.systems)
+            if checkpoint and checkpoint_every and done - last_ckpt >= checkpoint_every:
+                self.save(checkpoint)
+                last_ckpt = done
+        if checkpoint:
+            self.save(checkpoint)
+        if not records:
+            return None
+        return jax.tree_util.tree_map(lambda *a: np.concatenate(a, 0), *records)
+
+    def save(self, path, attrs=None):
+        from jaxdem.io.hdf5 import save_tree
+        save_tree(path, self.systems, "system", attrs=dict(batched=self.batched, **(attrs or {})))
+
+
+def _blank_history(idx, dtype):
+    b, _, p = idx.shape
+    return PairHistory(jnp.zeros((b, p, 3), dtype), jnp.zeros((b, p), jnp.int32))
+
+
+def _progress(done, total, t0, systems):
+    el = time.time() - t0
+    rate = done / el if el > 0 else 0.0
+    eta = (total - done) / rate if rate > 0 else float("nan")
+    t = float(np.asarray(systems.time).max())
+    dt = float(np.asarray(systems.dt).min())
+    bar = "#" * int(30 * done / total)
+    print(f"\r[{bar:<30}] {done}/{total} steps  t={t:.4g}s dt={dt:.3g}s  "
+          f"{rate:.0f} steps/s  eta {eta:.0f}s", end="\n" if done >= total else "",
+          file=sys.stderr, flush=True)
+
+
+def rollout(scene, system, n_steps, checkpoint_steps=True):
+    """Pure n-step trajectory on the system's current pair lists (no rebuilds): jit-, vmap-
+    and grad-able. Returns (system, guard_ok): guard_ok False means a body moved more than
+    skin/2 and the fixed list may have missed a contact."""
+    step = make_step(scene)
+
+    def body(s, _):
+        ok = guard_ok(scene, s)
+        s, _ = step(s)
+        return s, ok
+
+    if checkpoint_steps:
+        body = jax.checkpoint(body)
+    s, ok = jax.lax.scan(body, system, None, length=n_steps)
+    return s, jnp.all(ok)
+
+
+def prepare(scene, system, capacity_multiplier=1.5):
+    """Build pair lists and initial forces for a single system (for rollout)."""
+    return Simulation(scene, system, capacity_multiplier=capacity_multiplier).system

@@ -1,0 +1,86 @@
+"""Input checks that run on the host, before anything is traced or compiled.
+
+Every public constructor calls these, so a bad value fails with the field name
+and its valid range instead of a NaN ten thousand steps later.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+
+class ConfigError(ValueError):
+    """A user-supplied value is outside its valid range."""
+
+
+def _arr(name, value):
+    try:
+        a = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"{name}: expected a number or array of numbers, got {value!r}") from exc
+    return a
+
+
+def _where(a, bad):
+    if a.ndim == 0:
+        return f"got {a.item()!r}"
+    idx = np.argwhere(bad)[0]
+    first = tuple(int(i) for i in idx)
+    where = first[0] if len(first) == 1 else first
+    return f"got {a[tuple(idx)]!r} at index {where} ({int(bad.sum())} bad of {a.size})"
+
+
+def check_finite(name, value):
+    a = _arr(name, value)
+    bad = ~np.isfinite(a)
+    if bad.any():
+        raise ConfigError(f"{name} must be finite (no NaN or inf); {_where(a, bad)}")
+    return a
+
+
+def check_range(name, value, lo=None, hi=None, lo_open=False, hi_open=False):
+    """Check lo <= value <= hi (or open bounds); None means unbounded."""
+    a = check_finite(name, value)
+    bad = np.zeros(a.shape, bool)
+    if lo is not None:
+        bad |= (a <= lo) if lo_open else (a < lo)
+    if hi is not None:
+        bad |= (a >= hi) if hi_open else (a > hi)
+    if bad.any():
+        left = "-inf" if lo is None else f"{lo}"
+        right = "inf" if hi is None else f"{hi}"
+        interval = ("(" if lo_open or lo is None else "[") + f"{left}, {right}" + (
+            ")" if hi_open or hi is None else "]")
+        raise ConfigError(f"{name} must lie in {interval}; {_where(a, bad)}")
+    return a
+
+
+def check_positive(name, value):
+    return check_range(name, value, lo=0.0, lo_open=True)
+
+
+def check_nonnegative(name, value):
+    return check_range(name, value, lo=0.0)
+
+
+def check_poisson(name, value):
+    return check_range(name, value, lo=-1.0, hi=0.5, lo_open=True)
+
+
+def check_int(name, value, lo=None, hi=None):
+    if isinstance(value, bool) or int(value) != value:
+        raise ConfigError(f"{name} must be an integer; got {value!r}")
+    check_range(name, value, lo, hi)
+    return int(value)
+
+
+def check_choice(name, value, choices):
+    if value not in choices:
+        raise ConfigError(f"{name} must be one of {sorted(map(str, choices))}; got {value!r}")
+    return value
+
+
+def check_shape(name, value, shape):
+    a = np.asarray(value)
+    if a.shape != tuple(shape):
+        raise ConfigError(f"{name} must have shape {tuple(shape)}; got {a.shape}")
+    return a
