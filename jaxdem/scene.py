@@ -97,7 +97,9 @@ class Energy:
     """Energy ledger (J). kinetic, strain: at the last completed integer time; slip,
     damping: dissipated so far; boundary: work done on the bodies by walls, applied
     forces, gravity and prescribed velocities; moisture: work done by suction forces;
-    initial: kinetic + strain when the system was made."""
+    initial: kinetic + strain when the system was made; exchanged: initial plus the sum of
+    |work| of every step (boundary and moisture), the most energy the bodies can ever have
+    held, which bounds the kinetic energy of a stable run."""
     kinetic: jax.Array
     strain: jax.Array
     slip: jax.Array
@@ -105,6 +107,7 @@ class Energy:
     boundary: jax.Array
     moisture: jax.Array
     initial: jax.Array
+    exchanged: jax.Array
 
     def available(self):
         return self.initial + self.boundary + self.moisture
@@ -204,7 +207,7 @@ def make_system(scene: Scene, bodies: Spheres, walls: Walls | None = None, param
                   x_ref=bodies.position, stiffness=jnp.zeros((n, 2), dtype), strain=zero,
                   gravity=jnp.asarray(gravity, dtype), dt=jnp.asarray(dt, dtype), time=zero,
                   step=jnp.zeros((), jnp.int32),
-                  energy=Energy(zero, zero, zero, zero, zero, zero, zero))
+                  energy=Energy(zero, zero, zero, zero, zero, zero, zero, zero))
 
 
 def _wall_history(n, w, dtype):

@@ -50,6 +50,27 @@ def hertz_coefficients(r1, r2, e1, e2, nu1, nu2):
     return 4.0 / 3.0 * e_star * sq, 8.0 * g_star * sq
 
 
+def _suction(geom, moisture, r1, r2, params):
+    """State machine wet -> ruptured beyond g_r, and the bridge force psi pi rbar^2."""
+    rbar = jnp.minimum(r1, r2)
+    wet_now = geom.valid & (moisture == WET)
+    ruptures = wet_now & (geom.gap > params.rupture * rbar)
+    bridged = wet_now & ~ruptures
+    f_moist = jnp.where(bridged, params.suction * jnp.pi * rbar**2, 0.0)
+    return jnp.where(ruptures, RUPTURED, moisture), f_moist, bridged
+
+
+def _dashpot(geom, touching, kn, ks, mstar, damp):
+    """[PROP] viscous damping with critical ratio alpha_h on the tangent stiffnesses."""
+    n = geom.normal
+    vn = jnp.sum(geom.rel_velocity * n, -1)
+    vt = tangential(geom.rel_velocity, n)
+    cn = 2.0 * damp * safe_sqrt(mstar * kn)
+    cs = 2.0 * damp * safe_sqrt(mstar * ks)
+    fd = -(cn * vn)[:, None] * n - cs[:, None] * vt
+    return jnp.where(touching[:, None], fd, 0.0)
+
+
 def hill_contact(geom, hist: PairHistory, r1, r2, e1, e2, nu1, nu2, m1, m2, params: HillParams,
                  dt, wet: bool = False, dashpot: bool = False, near_gap=0.0) -> ContactResult:
     """Force on piece 2 for every pair slot. `wet`/`dashpot` are static: a dry scene never
@@ -79,13 +100,8 @@ def hill_contact(geom, hist: PairHistory, r1, r2, e1, e2, nu1, nu2, m1, m2, para
     moisture_power = jnp.zeros_like(delta)
     active = touching
     if wet:
-        rbar = jnp.minimum(r1, r2)
-        g_r = params.rupture * rbar
-        wet_now = geom.valid & (moisture == WET)
-        ruptures = wet_now & (geom.gap > g_r)
-        moisture = jnp.where(ruptures, RUPTURED, moisture)
-        bridged = wet_now & ~ruptures
-        f_moist = jnp.where(bridged, params.suction * jnp.pi * rbar**2, 0.0)
+        with jax.named_scope("hill_suction"):
+            moisture, f_moist, bridged = _suction(geom, moisture, r1, r2, params)
         active = touching | bridged
         moisture_power = -f_moist * vn      # attraction does positive work while closing
         d_est = jnp.maximum(d_est, safe_pow(f_moist / hn, 2.0 / 3.0))   # its equilibrium overlap
@@ -102,11 +118,8 @@ def hill_contact(geom, hist: PairHistory, r1, r2, e1, e2, nu1, nu2, m1, m2, para
     damping = jnp.zeros_like(delta)
     force = fn[:, None] * n + fs
     if dashpot:
-        vt = tangential(geom.rel_velocity, n)
-        cn = 2.0 * params.damp * safe_sqrt(mstar * kn)
-        cs = 2.0 * params.damp * safe_sqrt(mstar * ks)
-        fd = -(cn * vn)[:, None] * n - cs[:, None] * vt
-        fd = jnp.where(touching[:, None], fd, 0.0)
+        with jax.named_scope("hill_dashpot"):
+            fd = _dashpot(geom, touching, kn, ks, mstar, params.damp)
         force = force + fd
         damping = -jnp.sum(fd * geom.rel_velocity, -1) * dt
     force = jnp.where(active[:, None], force, 0.0)

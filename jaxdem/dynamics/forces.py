@@ -136,7 +136,8 @@ def evaluate_contacts(scene, system, dt):
     sums = ContactSums.zeros(b.n, dtype)
     new_pairs = []
     for inter, params, plist in zip(scene.interactions, system.params, system.pairs):
-        s, plist, _ = _pair_contacts(inter, params, plist, b, dt, scene.skin)
+        with jax.named_scope(f"pair_{inter.law}"):
+            s, plist, _ = _pair_contacts(inter, params, plist, b, dt, scene.skin)
         sums = sums + s
         new_pairs.append(plist)
     w = system.walls
@@ -144,26 +145,33 @@ def evaluate_contacts(scene, system, dt):
     power = jnp.zeros((), dtype)
     plane_hist, cyl_hist = system.plane_history, system.cyl_history
     if w.n_planes:
-        geom, v_wall, cr = _plane_geometry(b, w)
-        res = _wall_contacts(geom, plane_hist, b, w.plane_emod, w.plane_krat, w.plane_fric, dt,
-                             scene.skin)
-        sums = sums + _wall_sums(res, geom, dt)
-        plane_hist = res.history
-        power = power + jnp.sum(res.force * v_wall)
-        kn_active = jnp.where(res.active, res.stiffness_n, 0.0)
-        w = w.replace(plane_force=-jnp.sum(res.force, 0), plane_kn=jnp.sum(kn_active, 0))
-        crossed = crossed | jnp.any(cr, 1)
+        with jax.named_scope("plane_walls"):
+            w, s, plane_hist, p, cr = _planes(b, w, plane_hist, dt, scene.skin)
+        sums, power, crossed = sums + s, power + p, crossed | cr
     if w.n_cylinders:
-        geom, v_wall, rhat, cr = _cylinder_geometry(b, w)
-        res = _wall_contacts(geom, cyl_hist, b, w.cyl_emod, w.cyl_krat, w.cyl_fric, dt,
-                             scene.skin)
-        sums = sums + _wall_sums(res, geom, dt)
-        cyl_hist = res.history
-        power = power + jnp.sum(res.force * v_wall)
-        w = w.replace(cyl_force=-jnp.sum(res.force, 0),
-                      cyl_radial=-jnp.sum(jnp.sum(res.force * rhat, -1), 0),
-                      cyl_kn=jnp.sum(jnp.where(res.active, res.stiffness_n, 0.0), 0))
-        crossed = crossed | jnp.any(cr, 1)
+        with jax.named_scope("cylinder_walls"):
+            w, s, cyl_hist, p, cr = _cylinders(b, w, cyl_hist, dt, scene.skin)
+        sums, power, crossed = sums + s, power + p, crossed | cr
     system = system.replace(pairs=tuple(new_pairs), walls=w, plane_history=plane_hist,
                             cyl_history=cyl_hist)
     return system, sums, power, crossed
+
+
+def _planes(b, w, hist, dt, near_gap):
+    geom, v_wall, crossed = _plane_geometry(b, w)
+    res = _wall_contacts(geom, hist, b, w.plane_emod, w.plane_krat, w.plane_fric, dt, near_gap)
+    kn_active = jnp.where(res.active, res.stiffness_n, 0.0)
+    w = w.replace(plane_force=-jnp.sum(res.force, 0), plane_kn=jnp.sum(kn_active, 0))
+    return (w, _wall_sums(res, geom, dt), res.history, jnp.sum(res.force * v_wall),
+            jnp.any(crossed, 1))
+
+
+def _cylinders(b, w, hist, dt, near_gap):
+    geom, v_wall, rhat, crossed = _cylinder_geometry(b, w)
+    res = _wall_contacts(geom, hist, b, w.cyl_emod, w.cyl_krat, w.cyl_fric, dt, near_gap)
+    kn_active = jnp.where(res.active, res.stiffness_n, 0.0)
+    w = w.replace(cyl_force=-jnp.sum(res.force, 0),
+                  cyl_radial=-jnp.sum(jnp.sum(res.force * rhat, -1), 0),
+                  cyl_kn=jnp.sum(kn_active, 0))
+    return (w, _wall_sums(res, geom, dt), res.history, jnp.sum(res.force * v_wall),
+            jnp.any(crossed, 1))

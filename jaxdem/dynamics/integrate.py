@@ -12,6 +12,7 @@ rotation of angle |w| dt (unit quaternion).
 """
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
 from jaxdem.contacts.geometry import safe_norm
@@ -42,8 +43,9 @@ def advance_motion(b, dt, damping: bool):
     time (for energies) and the constraint power is that of the prescribed-dof reactions."""
     f, m = b.force, b.moment
     if damping:
-        fd = local_damping(f, b.velocity, b.damping)
-        md = local_damping(m, b.omega, b.damping)
+        with jax.named_scope("local_damping"):
+            fd = local_damping(f, b.velocity, b.damping)
+            md = local_damping(m, b.omega, b.damping)
     else:
         fd = jnp.zeros_like(f)
         md = jnp.zeros_like(m)

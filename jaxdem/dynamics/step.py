@@ -11,7 +11,7 @@ from jaxdem.dynamics.timestep import auto_timestep
 
 OK, NAN, ENERGY, LEFT_DOMAIN, CROSSED_WALL, TOO_FAST = range(6)
 STATUS_TEXT = {OK: "ok", NAN: "non-finite position or velocity",
-               ENERGY: "kinetic energy grew beyond the energy put into the system",
+               ENERGY: "kinetic energy grew beyond all the energy exchanged with the system",
                LEFT_DOMAIN: "body left the scene domain (it escaped every wall)",
                CROSSED_WALL: "body centre passed through a wall",
                TOO_FAST: "a body moves more than half the neighbor skin in one step"}
@@ -47,7 +47,8 @@ def initialize(scene, system):
     system, sums, _, _ = evaluate_contacts(scene, system, jnp.zeros((), system.dt.dtype))
     b, _ = _resultants(system, sums, system.bodies)
     ke = kinetic_energy(b, b.velocity, b.omega)
-    e = system.energy.replace(kinetic=ke, strain=sums.strain, initial=ke + sums.strain)
+    e = system.energy.replace(kinetic=ke, strain=sums.strain, initial=ke + sums.strain,
+                              exchanged=ke + sums.strain)
     system = system.replace(bodies=b, strain=sums.strain, stiffness=sums.stiffness, energy=e)
     return system.replace(dt=_next_dt(scene, system, b, sums.stiffness))
 
@@ -59,7 +60,9 @@ def refresh(scene, system):
     system, sums, _, _ = evaluate_contacts(scene, system, jnp.zeros((), system.dt.dtype))
     b, _ = _resultants(system, sums, system.bodies)
     e = system.energy
-    e = e.replace(initial=e.initial + sums.strain - system.strain, strain=sums.strain)
+    jump = sums.strain - system.strain
+    e = e.replace(initial=e.initial + jump, exchanged=e.exchanged + jnp.abs(jump),
+                  strain=sums.strain)
     system = system.replace(bodies=b, strain=sums.strain, stiffness=sums.stiffness, energy=e)
     return system.replace(dt=_next_dt(scene, system, b, sums.stiffness))
 
@@ -75,10 +78,11 @@ def make_step(scene):
         ext_power = jnp.sum((system.bodies.applied_force + b.mass[:, None] * system.gravity) * v_mid)
         b, _ = _resultants(moved, sums, b)
         e = system.energy
+        w_in = (wall_power + ext_power + constraint_power) * dt
         e = e.replace(kinetic=ke, strain=system.strain, slip=e.slip + sums.slip,
-                      damping=e.damping + damp_work + sums.damping,
-                      boundary=e.boundary + (wall_power + ext_power + constraint_power) * dt,
-                      moisture=e.moisture + sums.moisture)
+                      damping=e.damping + damp_work + sums.damping, boundary=e.boundary + w_in,
+                      moisture=e.moisture + sums.moisture,
+                      exchanged=e.exchanged + jnp.abs(w_in) + jnp.abs(sums.moisture))
         out = moved.replace(bodies=b, strain=sums.strain, stiffness=sums.stiffness,
                             time=system.time + dt, step=system.step + 1, energy=e)
         return out.replace(dt=_next_dt(scene, out, b, sums.stiffness)), crossed
@@ -94,7 +98,7 @@ def stability_status(scene, system, crossed):
     outside = jnp.any((b.position < lo) | (b.position > hi), 1) & finite
     e = system.energy
     ke_body = 0.5 * b.mass * jnp.sum(b.velocity**2, -1)
-    blown = e.kinetic > scene.energy_factor * jnp.maximum(e.available(), 0.0) + scene.energy_floor
+    blown = e.kinetic > scene.energy_factor * e.exchanged + scene.energy_floor
     code = jnp.where(~jnp.all(finite), NAN,
            jnp.where(jnp.any(outside), LEFT_DOMAIN,
            jnp.where(jnp.any(crossed), CROSSED_WALL,
