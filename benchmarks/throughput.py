@@ -225,10 +225,11 @@ def write_lammps_data(path, x, r, lo, hi):
     with open(path, "w") as fh:
         fh.write(f"jaxdem throughput scene, {len(r)} spheres\n\n{len(r)} atoms\n1 atom types\n\n")
         for k, ax in enumerate("xyz"):
-            fh.write(f"{lo[k]!r} {hi[k]!r} {ax}lo {ax}hi\n")
+            fh.write(f"{lo[k]:.17g} {hi[k]:.17g} {ax}lo {ax}hi\n")
         fh.write("\nAtoms # sphere\n\n")
         for k in range(len(r)):
-            fh.write(f"{k + 1} 1 {2 * r[k]!r} {DENSITY!r} {x[k, 0]!r} {x[k, 1]!r} {x[k, 2]!r}\n")
+            fh.write(f"{k + 1} 1 {2 * r[k]:.17g} {DENSITY:.17g} {x[k, 0]:.17g} {x[k, 1]:.17g} "
+                     f"{x[k, 2]:.17g}\n")
 
 
 def lammps_launcher(cores):

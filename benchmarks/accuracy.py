@@ -1,0 +1,488 @@
+#!/usr/bin/env python
+"""Accuracy against run time for the automatic and fixed timesteps, float32 and float64.
+
+(a) head-on Hertz impact of two equal spheres (R 5 mm, E 29 GPa, nu 0.15, rho 2650, closing
+    speed 1 m/s): peak force and contact duration against Johnson's closed form and against
+    a fine-timestep float64 reference, for auto (safety 0.1 .. 0.8) and fixed dt;
+(b) isotropic compression of a packing between six walls moving inward (as
+    jaxdem/procedures/compress.py) for a fixed simulated time: final mean wall stress and
+    grain positions against a fine-timestep (safety 0.05) float64 reference.
+
+Run time is the wall clock of the time loop only: every configuration is first compiled on
+a warm-up Simulation (and the per-instance neighbour-list rebuild is compiled before the
+clock starts); compile times are reported separately.
+
+    PYTHONPATH=. .venv/bin/python benchmarks/accuracy.py          # ~3-4 min on 2 CPU cores
+Writes benchmarks/results/accuracy.{json,md,png}.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(HERE)
+if ROOT not in sys.path:
+    sys.path.insert(0, ROOT)
+RESULTS = os.path.join(HERE, "results")
+
+import jax  # noqa: E402
+
+jax.config.update("jax_enable_x64", True)
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from jaxdem.bodies import make_spheres  # noqa: E402
+from jaxdem.procedures.compress import CompressConfig, build  # noqa: E402
+from jaxdem.scene import PairInteraction, Scene, TimestepPolicy, hill_params, make_system  # noqa: E402
+from jaxdem.simulate import InstabilityError, Simulation  # noqa: E402
+
+DTYPES = {"float32": jnp.float32, "float64": jnp.float64}
+
+
+def enable_cache():
+    """Persistent XLA cache (benchmarks/_work, gitignored): reruns skip most compilation.
+    Never affects the timed loops, which exclude compilation anyway."""
+    try:
+        jax.config.update("jax_compilation_cache_dir", os.path.join(HERE, "_work", "jax_cache"))
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    except Exception:       # older/newer jax without these options: just compile
+        pass
+
+
+# ======================================================================================
+# two-sphere head-on impact
+# ======================================================================================
+def hertz_impact(r1, r2, e1, e2, nu1, nu2, rho1, rho2, v0):
+    """Johnson (1985) closed form for a head-on elastic Hertz impact at closing speed v0."""
+    m1 = 4.0 / 3.0 * np.pi * r1**3 * rho1
+    m2 = 4.0 / 3.0 * np.pi * r2**3 * rho2
+    e_star = 1.0 / ((1 - nu1**2) / e1 + (1 - nu2**2) / e2)
+    r_star = r1 * r2 / (r1 + r2)
+    m_star = m1 * m2 / (m1 + m2)
+    d = (15.0 * m_star * v0**2 / (16.0 * e_star * np.sqrt(r_star))) ** 0.4
+    return dict(delta_max=d, F_max=4.0 / 3.0 * e_star * np.sqrt(r_star) * d**1.5,
+                t_c=2.9432 * d / v0, m1=m1, m2=m2)
+
+
+def _rec_impact(s):
+    b = s.bodies
+    return dict(t=s.time, x0=b.position[0, 0], x1=b.position[1, 0], v0=b.velocity[0, 0],
+                v1=b.velocity[1, 0], f=b.force[1, 0], dt=s.dt)
+
+
+def impact_setup(precision="float64", mode="auto", safety=0.8, dt=1e-7, r1=5e-3, r2=5e-3,
+                 e1=29e9, e2=29e9, nu=0.15, rho1=2650.0, rho2=2650.0, v0=1.0, fric=0.4,
+                 skin=None, gap0=None):
+    """Two spheres on the x axis closing at v0 with zero total momentum; initial gap
+    gap0 (default 0.1 delta_max). Returns (scene, system, closed form, gap0)."""
+    dtype = DTYPES[precision]
+    cf = hertz_impact(r1, r2, e1, e2, nu, nu, rho1, rho2, v0)
+    gap0 = 0.1 * cf["delta_max"] if gap0 is None else gap0
+    m1, m2 = cf["m1"], cf["m2"]
+    x = np.array([[-(r1 + 0.5 * gap0), 0, 0], [r2 + 0.5 * gap0, 0, 0]])
+    v = np.array([[v0 * m2 / (m1 + m2), 0, 0], [-v0 * m1 / (m1 + m2), 0, 0]])
+    b = make_spheres(x, [r1, r2], density=[rho1, rho2], young=[e1, e2], poisson=nu, velocity=v,
+                     damping=0.0, dtype=dtype)
+    skin = 0.2 * min(r1, r2) if skin is None else skin
+    half = 10.0 * (r1 + r2)        # the domain is also the cell-list grid: keep it small
+    policy = TimestepPolicy("auto", safety=safety) if mode == "auto" else TimestepPolicy("fixed")
+    scene = Scene((PairInteraction("gg", "hill"),), (-half,) * 3, (half,) * 3, skin=skin,
+                  timestep=policy, local_damping=False)
+    system = make_system(scene, b, params=(hill_params(fric=fric, dtype=dtype),), dt=dt)
+    return scene, system, cf, gap0
+
+
+def _cat(recs):
+    return {k: np.concatenate([r[k][:, 0] for r in recs if r is not None]).astype(np.float64)
+            for k in recs[0]}
+
+
+def start(scene, system, record, chunk, **kw):
+    """A Simulation with its neighbour rebuild compiled (one forced rebuild at the initial
+    positions: a no-op for the physics). Returns (sim, seconds)."""
+    t_a = time.perf_counter()
+    sim = Simulation(scene, system, record=record, chunk=chunk, **kw)
+    sim.rebuild()
+    return sim, time.perf_counter() - t_a
+
+
+class Clock:
+    """The first step compiles the chunk runner; the clock covers every later step."""
+
+    def __init__(self, sim, t_setup):
+        self.sim, self.t_setup = sim, t_setup
+        self.t0 = self.t_compile = None
+
+    def first(self):
+        t_a = time.perf_counter()
+        rec = self.sim.run(1)
+        self.t0 = time.perf_counter()
+        self.t_compile = self.t_setup + self.t0 - t_a
+        return rec
+
+    def stop(self):
+        t0 = self.t0 if self.t0 is not None else time.perf_counter()
+        return time.perf_counter() - t0, self.t_compile or self.t_setup
+
+
+def run_impact(scene, system, cf, gap0, r_sum, v0, chunk=4096, max_steps=400000):
+    """Time loop until the spheres have separated. Returns a result dict; wall_s excludes
+    compilation (see Clock)."""
+    x_init = np.asarray(system.bodies.position, np.float64)
+    t_end = gap0 / v0 + 1.6 * cf["t_c"]
+    recs, steps, err = [], 0, None
+    sim, t_setup = start(scene, system, _rec_impact, chunk)
+    clock = Clock(sim, t_setup)
+    try:
+        recs.append(clock.first())
+        while steps < max_steps:
+            time_now, dt_now = float(sim.system.time), float(sim.system.dt)
+            if time_now >= t_end:
+                g = _cat(recs)
+                if g["x1"][-1] - g["x0"][-1] - r_sum > 0 and (g["x1"] - g["x0"] - r_sum < 0).any():
+                    break
+                t_end += 0.25 * cf["t_c"]       # not separated yet
+            n = int(np.clip((t_end - time_now) / dt_now + 1, 1, max_steps - steps))
+            recs.append(sim.run(n))
+            steps = int(sim.system.step)
+    except InstabilityError as exc:
+        err = exc
+    wall, t_compile = clock.stop()
+    out = dict(wall_s=wall, compile_s=t_compile, steps=int(sim.system.step))
+    e = sim.system.energy
+    out["energy_balance_rel"] = float(abs(e.balance()) / max(float(e.available()), 1e-300))
+    if err is not None:
+        out.update(stable=False, error=str(err))
+        return out
+    rec = _cat(recs)
+    t = np.concatenate([[0.0], rec["t"]])
+    gap = np.concatenate([[x_init[1, 0] - x_init[0, 0] - r_sum], rec["x1"] - rec["x0"] - r_sum])
+    f = np.concatenate([[0.0], rec["f"]])
+    dts = np.concatenate([[np.nan], rec["dt"]])
+    inside = gap < 0
+    if not inside.any():
+        out.update(stable=True, error="no contact recorded")
+        return out
+    i1 = int(np.argmax(inside))
+    i2 = len(inside) - 1 - int(np.argmax(inside[::-1]))
+    if i2 + 1 >= len(gap):
+        out.update(stable=True, error="did not separate")
+        return out
+
+    def cross(a, b):      # gap is piecewise linear in t between leapfrog samples
+        return t[a] + (t[b] - t[a]) * gap[a] / (gap[a] - gap[b])
+
+    t_in, t_out = cross(i1 - 1, i1), cross(i2, i2 + 1)
+    v_rel_after = rec["v1"][-1] - rec["v0"][-1]
+    out.update(stable=True, F_peak=float(f[inside].max()), t_c=float(t_out - t_in),
+               delta_peak=float(-gap.min()), restitution=float(v_rel_after / v0),
+               contact_steps=int(inside.sum()), dt_contact_min=float(np.nanmin(dts[i1:i2 + 1])),
+               dt_contact_max=float(np.nanmax(dts[i1:i2 + 1])),
+               err_F_closed=float(abs(f[inside].max() / cf["F_max"] - 1)),
+               err_tc_closed=float(abs((t_out - t_in) / cf["t_c"] - 1)))
+    return out
+
+
+def impact_sweep(log):
+    r, v0 = 5e-3, 1.0
+    cf = hertz_impact(r, r, 29e9, 29e9, 0.15, 0.15, 2650.0, 2650.0, v0)
+    rows = []
+    # fine float64 reference: fixed dt = t_c / 20000
+    dt_ref = cf["t_c"] / 20000
+    sc, s, _, g0 = impact_setup("float64", "fixed", dt=dt_ref)
+    ref = run_impact(sc, s, cf, g0, 2 * r, v0)
+    ref.update(case="impact", precision="float64", mode="fixed", param=dt_ref, dt=dt_ref,
+               reference=True)
+    log(f"impact reference dt={dt_ref:.3g}: F={ref['F_peak']:.6g} N (closed {cf['F_max']:.6g}), "
+        f"t_c={ref['t_c']:.6g} s (closed {cf['t_c']:.6g}), e={ref['restitution']:.8f}, "
+        f"{ref['wall_s']:.2f} s")
+    for prec in ("float64", "float32"):
+        for safety in (0.8, 0.4, 0.2, 0.1):
+            sc, s, _, g0 = impact_setup(prec, "auto", safety=safety)
+            res = run_impact(sc, s, cf, g0, 2 * r, v0)
+            res.update(case="impact", precision=prec, mode="auto", param=safety)
+            rows.append(res)
+        for dt in (2e-5, 1e-5, 5e-6, 2e-6, 1e-6, 3e-7, 1e-7, 3e-8):
+            sc, s, _, g0 = impact_setup(prec, "fixed", dt=dt)
+            res = run_impact(sc, s, cf, g0, 2 * r, v0)
+            res.update(case="impact", precision=prec, mode="fixed", param=dt, dt=dt)
+            rows.append(res)
+    for res in rows:
+        if res.get("F_peak") is not None:
+            res["err_F_ref"] = abs(res["F_peak"] / ref["F_peak"] - 1)
+            res["err_tc_ref"] = abs(res["t_c"] / ref["t_c"] - 1)
+            res["err_restitution"] = abs(res["restitution"] - ref["restitution"])
+        log(_fmt_impact(res))
+    return cf, ref, rows
+
+
+def _fmt_impact(r):
+    lab = f"impact {r['precision']} {r['mode']} {r['param']:.3g}"
+    if not r.get("stable", False) or "F_peak" not in r:
+        return f"{lab}: {r.get('error')}"
+    return (f"{lab}: dt {r['dt_contact_min']:.3g}..{r['dt_contact_max']:.3g}, "
+            f"{r['contact_steps']} contact steps, F err {r['err_F_closed']:.2e} (cf) "
+            f"{r['err_F_ref']:.2e} (ref), t_c err {r['err_tc_closed']:.2e} / {r['err_tc_ref']:.2e}, "
+            f"|de| {r['err_restitution']:.1e}, {r['wall_s'] * 1e3:.1f} ms")
+
+
+# ======================================================================================
+# isotropic compression of a packing
+# ======================================================================================
+def _rec_compress(s):
+    w = s.walls
+    return dict(t=s.time, fn=-jnp.sum(w.plane_force * w.normal, -1), pt=w.point, dt=s.dt)
+
+
+def _stress(fn, pt):
+    """Mean normal stress on the six walls over the current face areas (as compress.measure)."""
+    ext = pt[..., 1::2, :] - pt[..., 0::2, :]
+    lx, ly, lz = np.abs(ext[..., 0, 0]), np.abs(ext[..., 1, 1]), np.abs(ext[..., 2, 2])
+    areas = np.stack([ly * lz, ly * lz, lz * lx, lz * lx, lx * ly, lx * ly], -1)
+    return np.mean(fn / areas, -1)
+
+
+def compress_setup(precision, safety, n_grains, wall_speed, fric, seed):
+    cfg = CompressConfig(n_grains=n_grains, cloud_porosity=0.71, precision=precision,
+                         safety=safety, fric=fric, seed=seed)
+    scene, system, size = build(cfg)
+    w = system.walls
+    w = w.replace(velocity=jnp.asarray(np.asarray(w.normal) * wall_speed, w.point.dtype))
+    return scene, system.replace(walls=w), cfg
+
+
+def run_compress(scene, system, t_final, chunk=1000, cap=3.0):
+    recs, err = [], None
+    sim, t_setup = start(scene, system, _rec_compress, chunk, capacity_multiplier=cap)
+    clock = Clock(sim, t_setup)
+    try:
+        recs.append(clock.first())
+        while float(sim.system.time) < t_final:
+            n = int(np.clip((t_final - float(sim.system.time)) / float(sim.system.dt) + 1, 1, 10**6))
+            recs.append(sim.run(n))
+    except InstabilityError as exc:
+        err = exc
+    wall, t_compile = clock.stop()
+    s = sim.system
+    out = dict(wall_s=wall, compile_s=t_compile, steps=int(s.step), rebuilds=sim.rebuilds,
+               reallocations=sim.reallocations)
+    e = s.energy
+    out["energy_balance_rel"] = float(abs(e.balance()) / max(float(e.available()), 1e-300))
+    if err is not None:
+        out.update(stable=False, error=str(err))
+        return out, None
+    rec = _cat_multi(recs)
+    t = rec["t"]
+    stress = _stress(rec["fn"], rec["pt"])
+    k = int(np.searchsorted(t, t_final))          # t[k-1] < T <= t[k]
+    a = (t_final - t[k - 1]) / (t[k] - t[k - 1])
+    sig = float((1 - a) * stress[k - 1] + a * stress[k])
+    # leapfrog drift is exact-linear within a step: x(T) = x - v_{n-1/2} (t_n - T)
+    x = np.asarray(s.bodies.position, np.float64)
+    v = np.asarray(s.bodies.velocity, np.float64)
+    x_t = x - v * (float(s.time) - t_final)
+    out.update(stable=True, stress_Pa=sig, dt_min=float(rec["dt"].min()),
+               dt_max=float(rec["dt"].max()), t_end=float(s.time))
+    return out, dict(x=x_t, r=np.asarray(s.bodies.radius, np.float64))
+
+
+def _cat_multi(recs):
+    recs = [r for r in recs if r is not None]
+    return {k: np.concatenate([r[k][:, 0] for r in recs]).astype(np.float64) for k in recs[0]}
+
+
+def compress_sweep(log, n_grains, t_final, wall_speed=0.5, fric=0.3, seed=7,
+                   ref_safety=0.05):
+    common = dict(n_grains=n_grains, wall_speed=wall_speed, fric=fric, seed=seed)
+    sc, s, cfg = compress_setup("float64", ref_safety, **common)
+    ref, ref_state = run_compress(sc, s, t_final)
+    ref.update(case="compress", precision="float64", mode="auto", param=ref_safety, reference=True)
+    log(f"compress reference safety {ref_safety}: stress {ref.get('stress_Pa', float('nan')):.6g} Pa, "
+        f"{ref['steps']} steps, dt {ref.get('dt_min', 0):.3g}..{ref.get('dt_max', 0):.3g}, "
+        f"{ref['wall_s']:.1f} s")
+    rows = []
+    for prec in ("float64", "float32"):
+        for safety in (0.8, 0.4, 0.2, 0.1):
+            sc, s, _ = compress_setup(prec, safety, **common)
+            res, state = run_compress(sc, s, t_final)
+            res.update(case="compress", precision=prec, mode="auto", param=safety)
+            if state is not None and ref_state is not None:
+                d = np.linalg.norm(state["x"] - ref_state["x"], axis=1) / ref_state["r"]
+                res.update(err_stress_ref=abs(res["stress_Pa"] / ref["stress_Pa"] - 1),
+                           err_pos_rms=float(np.sqrt(np.mean(d**2))), err_pos_max=float(d.max()))
+                log(f"compress {prec} safety {safety}: stress {res['stress_Pa']:.6g} Pa "
+                    f"(err {res['err_stress_ref']:.2e}), pos rms/R {res['err_pos_rms']:.2e} "
+                    f"max/R {res['err_pos_max']:.2e}, {res['steps']} steps, "
+                    f"dt {res['dt_min']:.3g}..{res['dt_max']:.3g}, {res['wall_s']:.1f} s, "
+                    f"balance {res['energy_balance_rel']:.1e}")
+            else:
+                log(f"compress {prec} safety {safety}: {res.get('error')}")
+            rows.append(res)
+    info = dict(n_grains=n_grains, t_final_s=t_final, wall_speed_m_s=wall_speed, fric=fric,
+                seed=seed, d_lo=cfg.d_lo, d_hi=cfg.d_hi, local_damping=cfg.damping,
+                wall_emod=cfg.wall_emod, cloud_porosity=cfg.cloud_porosity, ref_safety=ref_safety)
+    return info, ref, rows
+
+
+# ======================================================================================
+# output
+# ======================================================================================
+def _g(x, f="{:.3g}"):
+    return "-" if x is None or (isinstance(x, float) and not np.isfinite(x)) else f.format(x)
+
+
+def write_markdown(path, meta, cf, impact_ref, impact_rows, comp_info, comp_ref, comp_rows):
+    L = ["# Accuracy against run time", "",
+         f"Machine: {meta['machine']}; jax {meta['jax']}; total script time {meta['total_s']:.0f} s. "
+         "Run time = wall clock of the time loop only (compilation excluded, listed separately "
+         "in the JSON). Command: `PYTHONPATH=. .venv/bin/python benchmarks/accuracy.py`.", "",
+         "## (a) Head-on Hertz impact, two spheres R = 5 mm, E = 29 GPa, nu = 0.15, "
+         "rho = 2650, closing speed 1 m/s", "",
+         f"Closed form (Johnson): delta_max = {cf['delta_max']:.6g} m, F_max = {cf['F_max']:.6g} N, "
+         f"t_c = {cf['t_c']:.6g} s.  Reference (float64, fixed dt = t_c/20000 = "
+         f"{impact_ref['dt']:.3g} s): F = {impact_ref['F_peak']:.6g} N "
+         f"(err vs closed form {impact_ref['err_F_closed']:.1e}), t_c = {impact_ref['t_c']:.6g} s "
+         f"(err {impact_ref['err_tc_closed']:.1e}), restitution {impact_ref['restitution']:.8f}.", "",
+         "Peak force = largest sampled contact force; contact duration from the zero crossings "
+         "of the gap (linear between leapfrog samples). |de| = error of the coefficient of "
+         "restitution vs the reference (energy error of the scheme).", "",
+         "| precision | timestep | dt in contact (s) | contact steps | F err vs closed | "
+         "F err vs ref | t_c err vs closed | t_c err vs ref | abs(de) | run time (ms) |",
+         "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in impact_rows:
+        ts = f"auto, safety {r['param']}" if r["mode"] == "auto" else f"fixed {r['param']:.3g} s"
+        if "F_peak" not in r:
+            L.append(f"| {r['precision']} | {ts} | - | - | {r.get('error')} | | | | | "
+                     f"{r['wall_s'] * 1e3:.1f} |")
+            continue
+        L.append(f"| {r['precision']} | {ts} | {r['dt_contact_min']:.3g} - {r['dt_contact_max']:.3g} | "
+                 f"{r['contact_steps']} | {r['err_F_closed']:.2e} | {r['err_F_ref']:.2e} | "
+                 f"{r['err_tc_closed']:.2e} | {r['err_tc_ref']:.2e} | {r['err_restitution']:.1e} | "
+                 f"{r['wall_s'] * 1e3:.1f} |")
+    ci = comp_info
+    L += ["", f"## (b) Isotropic compression, {ci['n_grains']} grains", "",
+          f"Grains d = U({ci['d_lo'] * 1e3:.0f}, {ci['d_hi'] * 1e3:.0f}) mm, E 29 GPa, hill law "
+          f"mu = {ci['fric']}, local damping {ci['local_damping']}, cloud porosity "
+          f"{ci['cloud_porosity']}; six box walls (linear, E* = {ci['wall_emod']:.2g} Pa) moving "
+          f"inward at {ci['wall_speed_m_s']} m/s for {ci['t_final_s']} s (compress.build, seed "
+          f"{ci['seed']}). Final mean wall stress (current face areas) interpolated to exactly "
+          f"t = {ci['t_final_s']} s; positions moved back to that time along the leapfrog drift. "
+          f"Reference: float64, auto safety {ci['ref_safety']}: stress "
+          f"{_g(comp_ref.get('stress_Pa'), '{:.6g}')} Pa, {comp_ref['steps']} steps, "
+          f"{comp_ref['wall_s']:.1f} s.", "",
+          "| precision | safety | steps | dt range (s) | stress (Pa) | stress err vs ref | "
+          "position err rms / R | max / R | energy balance / available | run time (s) |",
+          "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in comp_rows:
+        if not r.get("stable"):
+            L.append(f"| {r['precision']} | {r['param']} | {r['steps']} | - | {r.get('error')} | | | | | "
+                     f"{r['wall_s']:.2f} |")
+            continue
+        L.append(f"| {r['precision']} | {r['param']} | {r['steps']} | {r['dt_min']:.3g} - "
+                 f"{r['dt_max']:.3g} | {r['stress_Pa']:.5g} | {_g(r.get('err_stress_ref'), '{:.2e}')} | "
+                 f"{_g(r.get('err_pos_rms'), '{:.2e}')} | {_g(r.get('err_pos_max'), '{:.2e}')} | "
+                 f"{r['energy_balance_rel']:.1e} | {r['wall_s']:.2f} |")
+    L += ["", "Plot: `accuracy.png` (error against run time, log-log)."]
+    for line in meta.get("notes", []):
+        L.append(line)
+    with open(path, "w") as fh:
+        fh.write("\n".join(L) + "\n")
+
+
+def write_plot(path, impact_rows, comp_rows):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.8))
+    ax = axes[0]
+    colors = {"float64": "C0", "float32": "C3"}
+    for prec in ("float64", "float32"):
+        for mode, mk in (("auto", "o"), ("fixed", "s")):
+            rs = [r for r in impact_rows if r["precision"] == prec and r["mode"] == mode
+                  and "err_F_ref" in r]
+            if not rs:
+                continue
+            t = np.array([r["wall_s"] for r in rs])
+            for key, ls, name in (("err_F_ref", "-", "peak force"), ("err_tc_ref", ":", "t_c")):
+                e = np.maximum([r[key] for r in rs], 1e-16)
+                o = np.argsort(t)
+                ax.loglog(t[o], e[o], ls, marker=mk, color=colors[prec], mfc="none" if ls == ":" else None,
+                          label=f"impact {prec} {mode}: {name}")
+            for r in rs:
+                lab = f"{r['param']}" if mode == "auto" else f"{r['param']:.0e}"
+                ax.annotate(lab, (r["wall_s"], max(r["err_F_ref"], 1e-16)), fontsize=6,
+                            textcoords="offset points", xytext=(3, 2))
+    ax.set_xlabel("run time of the time loop (s)")
+    ax.set_ylabel("relative error vs float64 fine-dt reference")
+    ax.set_title("(a) Hertz impact (labels: safety / fixed dt)")
+    ax.legend(fontsize=6)
+    ax = axes[1]
+    for prec in ("float64", "float32"):
+        rs = [r for r in comp_rows if r["precision"] == prec and "err_stress_ref" in r]
+        if not rs:
+            continue
+        t = np.array([r["wall_s"] for r in rs])
+        o = np.argsort(t)
+        for key, ls, name in (("err_stress_ref", "-", "mean wall stress"),
+                              ("err_pos_rms", ":", "positions (rms / R)")):
+            e = np.maximum([r[key] for r in rs], 1e-16)
+            ax.loglog(t[o], e[o], ls, marker="o", color=colors[prec], label=f"compression {prec}: {name}")
+        for r in rs:
+            ax.annotate(f"{r['param']}", (r["wall_s"], max(r["err_stress_ref"], 1e-16)), fontsize=7,
+                        textcoords="offset points", xytext=(3, 2))
+    ax.set_xlabel("run time of the time loop (s)")
+    ax.set_ylabel("relative error vs float64 safety-0.05 reference")
+    ax.set_title("(b) isotropic compression (labels: safety)")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
+def _clean(o):
+    if isinstance(o, dict):
+        return {k: _clean(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_clean(v) for v in o]
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, float) and not np.isfinite(o):
+        return None
+    return o
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--grains", type=int, default=150)
+    ap.add_argument("--t-final", type=float, default=0.020, help="compression time (s)")
+    ap.add_argument("--cache", action="store_true",
+                    help="persistent XLA compilation cache in benchmarks/_work (faster reruns)")
+    ap.add_argument("--out", default=RESULTS)
+    args = ap.parse_args(argv)
+    if args.cache:
+        enable_cache()
+    os.makedirs(args.out, exist_ok=True)
+    t_start = time.perf_counter()
+    log = lambda m: print(m, flush=True)          # noqa: E731
+    cf, iref, irows = impact_sweep(log)
+    cinfo, cref, crows = compress_sweep(log, args.grains, args.t_final)
+    import platform
+    meta = dict(machine=f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPU cores, "
+                        f"{jax.devices()[0].platform}",
+                jax=jax.__version__, total_s=time.perf_counter() - t_start)
+    data = dict(meta=meta, impact=dict(closed_form=cf, reference=iref, runs=irows),
+                compression=dict(setup=cinfo, reference=cref, runs=crows))
+    with open(os.path.join(args.out, "accuracy.json"), "w") as fh:
+        json.dump(_clean(data), fh, indent=1)
+    write_markdown(os.path.join(args.out, "accuracy.md"), meta, cf, iref, irows, cinfo, cref, crows)
+    write_plot(os.path.join(args.out, "accuracy.png"), irows, crows)
+    log(f"wrote {args.out}/accuracy.{{json,md,png}} in {meta['total_s']:.0f} s")
+
+
+if __name__ == "__main__":
+    main()
