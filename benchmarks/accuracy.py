@@ -5,12 +5,13 @@
     speed 1 m/s): peak force and contact duration against Johnson's closed form and against
     a fine-timestep float64 reference, for auto (safety 0.1 .. 0.8) and fixed dt;
 (b) isotropic compression of a packing between six walls moving inward (as
-    jaxdem/procedures/compress.py) for a fixed simulated time: final mean wall stress and
-    grain positions against a fine-timestep (safety 0.05) float64 reference.
+    jaxdem/procedures/compress.py), continued for a fixed simulated time from one loaded
+    state: final mean wall stress and grain positions against a fine-timestep (safety 0.05)
+    float64 reference.
 
-Run time is the wall clock of the time loop only: every configuration is first compiled on
-a warm-up Simulation (and the per-instance neighbour-list rebuild is compiled before the
-clock starts); compile times are reported separately.
+Run time is the wall clock of the time loop only: the first step of every run (which
+compiles the chunk runner) and a forced neighbour rebuild (which compiles the per-instance
+rebuild) happen before the clock starts; compile times are reported separately in the JSON.
 
     PYTHONPATH=. .venv/bin/python benchmarks/accuracy.py          # ~3-4 min on 2 CPU cores
 Writes benchmarks/results/accuracy.{json,md,png}.
@@ -130,34 +131,54 @@ class Clock:
         return time.perf_counter() - t0, self.t_compile or self.t_setup
 
 
-def run_impact(scene, system, cf, gap0, r_sum, v0, chunk=4096, max_steps=400000):
+def run_impact(scene, system, cf, gap0, r_sum, v0, chunk=4096, max_steps=400000, repeats=3):
     """Time loop until the spheres have separated. Returns a result dict; wall_s excludes
-    compilation (see Clock)."""
+    compilation (see Clock) and is the best of `repeats` runs of the same loop (each
+    restarted from the state after the first step; the run is deterministic)."""
     x_init = np.asarray(system.bodies.position, np.float64)
-    t_end = gap0 / v0 + 1.6 * cf["t_c"]
-    recs, steps, err = [], 0, None
     sim, t_setup = start(scene, system, _rec_impact, chunk)
     clock = Clock(sim, t_setup)
+    err, walls = None, []
     try:
-        recs.append(clock.first())
-        while steps < max_steps:
-            time_now, dt_now = float(sim.system.time), float(sim.system.dt)
-            if time_now >= t_end:
-                g = _cat(recs)
-                if g["x1"][-1] - g["x0"][-1] - r_sum > 0 and (g["x1"] - g["x0"] - r_sum < 0).any():
-                    break
-                t_end += 0.25 * cf["t_c"]       # not separated yet
-            n = int(np.clip((t_end - time_now) / dt_now + 1, 1, max_steps - steps))
-            recs.append(sim.run(n))
-            steps = int(sim.system.step)
+        first = clock.first()
     except InstabilityError as exc:
-        err = exc
-    wall, t_compile = clock.stop()
-    out = dict(wall_s=wall, compile_s=t_compile, steps=int(sim.system.step))
+        first, err = None, exc
+    after_first = sim.systems
+
+    def loop():
+        sim.systems = after_first
+        t_end = gap0 / v0 + 1.6 * cf["t_c"]
+        recs, steps = [first], 1
+        t0 = time.perf_counter()
+        try:
+            while steps < max_steps:
+                time_now, dt_now = float(sim.system.time), float(sim.system.dt)
+                if time_now >= t_end:
+                    g = _cat(recs)
+                    gap = g["x1"] - g["x0"] - r_sum
+                    if gap[-1] > 0 and (gap < 0).any():
+                        break
+                    t_end += 0.25 * cf["t_c"]       # not separated yet
+                n = int(np.clip((t_end - time_now) / dt_now + 1, 1, max_steps - steps))
+                recs.append(sim.run(n))
+                steps = int(sim.system.step)
+        except InstabilityError as exc:
+            return recs, time.perf_counter() - t0, exc
+        return recs, time.perf_counter() - t0, None
+
+    recs = [first]
+    for _ in range(repeats if err is None else 0):
+        recs, w, err = loop()
+        walls.append(w)
+        if err is not None:
+            break
+    out = dict(wall_s=min(walls) if walls else 0.0, compile_s=clock.t_compile or t_setup,
+               steps=int(sim.system.step))
     e = sim.system.energy
     out["energy_balance_rel"] = float(abs(e.balance()) / max(float(e.available()), 1e-300))
     if err is not None:
-        out.update(stable=False, error=str(err))
+        out.update(stable=False, error=str(err), error_kind=getattr(err, "kind", None),
+                   error_step=getattr(err, "step", None))
         return out
     rec = _cat(recs)
     t = np.concatenate([[0.0], rec["t"]])
@@ -202,7 +223,8 @@ def impact_sweep(log):
         f"t_c={ref['t_c']:.6g} s (closed {cf['t_c']:.6g}), e={ref['restitution']:.8f}, "
         f"{ref['wall_s']:.2f} s")
     for prec in ("float64", "float32"):
-        for safety in (0.8, 0.4, 0.2, 0.1):
+        safeties = (0.8, 0.4, 0.2, 0.1) + ((0.05, 0.025) if prec == "float64" else ())
+        for safety in safeties:
             sc, s, _, g0 = impact_setup(prec, "auto", safety=safety)
             res = run_impact(sc, s, cf, g0, 2 * r, v0)
             res.update(case="impact", precision=prec, mode="auto", param=safety)
@@ -219,6 +241,38 @@ def impact_sweep(log):
             res["err_restitution"] = abs(res["restitution"] - ref["restitution"])
         log(_fmt_impact(res))
     return cf, ref, rows
+
+
+def variable_step_diagnostic(safeties=(0.8, 0.4, 0.2, 0.1, 0.05, 0.025, 0.0125)):
+    """Pure-numpy 1-D model of the same impact with the engine's auto rule
+    (dt = safety sqrt(m / (k_n + k_s)) at max(delta, delta_impact(v_n)), recomputed every
+    step) integrated two ways: the engine's kick v += F/m dt_n (dynamics/integrate.py) and
+    the staggered variable-step kick v += F/m (dt_{n-1} + dt_n)/2. Returns |1 - e| for both:
+    the first falls only linearly with the safety factor, the second quadratically."""
+    r, v0, e, nu, rho = 5e-3, 1.0, 29e9, 0.15, 2650.0
+    m = 4 / 3 * np.pi * r**3 * rho
+    ms, rs = m / 2, r / 2
+    hn = 4 / 3 * e / (2 * (1 - nu**2)) * np.sqrt(rs)
+    g_mod = e / (2 * (1 + nu))
+    ss = 8 * (g_mod / (2 * (2 - nu))) * np.sqrt(rs)
+
+    def rule(delta, vn, safety):
+        d = max(delta, (1.25 * ms * vn**2 / hn) ** 0.4)
+        return safety * np.sqrt(m / ((1.5 * hn + ss) * np.sqrt(d)))
+
+    def run(safety, staggered):
+        gap, u, f, dt_prev = 1.5e-6, -v0, 0.0, None
+        dt = rule(-gap, u, safety)
+        for n in range(10**6):
+            u += f / ms * (dt if dt_prev is None or not staggered else 0.5 * (dt + dt_prev))
+            gap += u * dt
+            f = hn * max(-gap, 0.0) ** 1.5
+            dt_prev, dt = dt, rule(-gap, u, safety)
+            if gap > 0 and u > 0 and n > 5:
+                return abs(u / v0 - 1)
+
+    return [dict(safety=sf, engine_kick=run(sf, False), staggered_kick=run(sf, True))
+            for sf in safeties]
 
 
 def _fmt_impact(r):
@@ -296,22 +350,57 @@ def _cat_multi(recs):
     return {k: np.concatenate([r[k][:, 0] for r in recs]).astype(np.float64) for k in recs[0]}
 
 
+def _cast(tree, dtype):
+    return jax.tree_util.tree_map(
+        lambda a: a.astype(dtype) if jnp.issubdtype(a.dtype, jnp.floating) else a, tree)
+
+
+def prepare_packing(log, n_grains, wall_speed, fric, seed, target_stress, max_steps=40000):
+    """compress.build cloud compressed (float64, auto 0.8) until the mean wall stress passes
+    target_stress; returns (scene, System with clock and energy ledger reset, cfg, info).
+    Pair histories (shear) and wall velocities are kept: the benchmark continues the same
+    compression from this loaded state."""
+    sc, s, cfg = compress_setup("float64", 0.8, n_grains, wall_speed, fric, seed)
+    t0 = time.perf_counter()
+    sim = Simulation(sc, s, record=None, chunk=250, capacity_multiplier=3.0)
+    from jaxdem.procedures.compress import measure
+    p = 0.0
+    while p < target_stress:
+        if int(sim.system.step) >= max_steps:
+            raise RuntimeError(f"packing did not reach {target_stress} Pa in {max_steps} steps")
+        sim.run(250)
+        p, porosity = measure(sim.system)
+    st = sim.system
+    info = dict(prep_steps=int(st.step), prep_time_s=float(st.time), prep_stress_Pa=p,
+                prep_porosity=porosity, prep_wall_s=time.perf_counter() - t0)
+    log(f"packing prepared: {info['prep_steps']} steps, t = {info['prep_time_s']:.4g} s, "
+        f"stress {p:.4g} Pa, box porosity {porosity:.4f} ({info['prep_wall_s']:.0f} s with compile)")
+    st = st.replace(step=jnp.zeros_like(st.step), time=jnp.zeros_like(st.time),
+                    energy=jax.tree_util.tree_map(jnp.zeros_like, st.energy))
+    return sc, st, cfg, info
+
+
 def compress_sweep(log, n_grains, t_final, wall_speed=0.5, fric=0.3, seed=7,
-                   ref_safety=0.05):
-    common = dict(n_grains=n_grains, wall_speed=wall_speed, fric=fric, seed=seed)
-    sc, s, cfg = compress_setup("float64", ref_safety, **common)
-    ref, ref_state = run_compress(sc, s, t_final)
+                   target_stress=1e5, ref_safety=0.05, safeties=(0.8, 0.4, 0.2, 0.1)):
+    import dataclasses
+    sc, st0, cfg, info = prepare_packing(log, n_grains, wall_speed, fric, seed, target_stress)
+
+    def scene_with(safety):
+        return dataclasses.replace(sc, timestep=dataclasses.replace(sc.timestep, safety=safety))
+
+    ref, ref_state = run_compress(scene_with(ref_safety), st0, t_final)
     ref.update(case="compress", precision="float64", mode="auto", param=ref_safety, reference=True)
-    log(f"compress reference safety {ref_safety}: stress {ref.get('stress_Pa', float('nan')):.6g} Pa, "
-        f"{ref['steps']} steps, dt {ref.get('dt_min', 0):.3g}..{ref.get('dt_max', 0):.3g}, "
-        f"{ref['wall_s']:.1f} s")
+    if not ref.get("stable"):
+        raise RuntimeError(f"compression reference failed: {ref.get('error')}")
+    log(f"compress reference safety {ref_safety}: stress {ref['stress_Pa']:.6g} Pa, "
+        f"{ref['steps']} steps, dt {ref['dt_min']:.3g}..{ref['dt_max']:.3g}, {ref['wall_s']:.1f} s, "
+        f"balance {ref['energy_balance_rel']:.1e}")
     rows = []
     for prec in ("float64", "float32"):
-        for safety in (0.8, 0.4, 0.2, 0.1):
-            sc, s, _ = compress_setup(prec, safety, **common)
-            res, state = run_compress(sc, s, t_final)
+        for safety in safeties:
+            res, state = run_compress(scene_with(safety), _cast(st0, DTYPES[prec]), t_final)
             res.update(case="compress", precision=prec, mode="auto", param=safety)
-            if state is not None and ref_state is not None:
+            if state is not None:
                 d = np.linalg.norm(state["x"] - ref_state["x"], axis=1) / ref_state["r"]
                 res.update(err_stress_ref=abs(res["stress_Pa"] / ref["stress_Pa"] - 1),
                            err_pos_rms=float(np.sqrt(np.mean(d**2))), err_pos_max=float(d.max()))
@@ -323,9 +412,10 @@ def compress_sweep(log, n_grains, t_final, wall_speed=0.5, fric=0.3, seed=7,
             else:
                 log(f"compress {prec} safety {safety}: {res.get('error')}")
             rows.append(res)
-    info = dict(n_grains=n_grains, t_final_s=t_final, wall_speed_m_s=wall_speed, fric=fric,
+    info.update(n_grains=n_grains, t_final_s=t_final, wall_speed_m_s=wall_speed, fric=fric,
                 seed=seed, d_lo=cfg.d_lo, d_hi=cfg.d_hi, local_damping=cfg.damping,
-                wall_emod=cfg.wall_emod, cloud_porosity=cfg.cloud_porosity, ref_safety=ref_safety)
+                wall_emod=cfg.wall_emod, cloud_porosity=cfg.cloud_porosity, ref_safety=ref_safety,
+                target_stress_Pa=target_stress)
     return info, ref, rows
 
 
@@ -336,7 +426,8 @@ def _g(x, f="{:.3g}"):
     return "-" if x is None or (isinstance(x, float) and not np.isfinite(x)) else f.format(x)
 
 
-def write_markdown(path, meta, cf, impact_ref, impact_rows, comp_info, comp_ref, comp_rows):
+def write_markdown(path, meta, cf, impact_ref, impact_rows, comp_info, comp_ref, comp_rows,
+                   diag):
     L = ["# Accuracy against run time", "",
          f"Machine: {meta['machine']}; jax {meta['jax']}; total script time {meta['total_s']:.0f} s. "
          "Run time = wall clock of the time loop only (compilation excluded, listed separately "
@@ -367,14 +458,20 @@ def write_markdown(path, meta, cf, impact_ref, impact_rows, comp_info, comp_ref,
     ci = comp_info
     L += ["", f"## (b) Isotropic compression, {ci['n_grains']} grains", "",
           f"Grains d = U({ci['d_lo'] * 1e3:.0f}, {ci['d_hi'] * 1e3:.0f}) mm, E 29 GPa, hill law "
-          f"mu = {ci['fric']}, local damping {ci['local_damping']}, cloud porosity "
-          f"{ci['cloud_porosity']}; six box walls (linear, E* = {ci['wall_emod']:.2g} Pa) moving "
-          f"inward at {ci['wall_speed_m_s']} m/s for {ci['t_final_s']} s (compress.build, seed "
-          f"{ci['seed']}). Final mean wall stress (current face areas) interpolated to exactly "
-          f"t = {ci['t_final_s']} s; positions moved back to that time along the leapfrog drift. "
-          f"Reference: float64, auto safety {ci['ref_safety']}: stress "
-          f"{_g(comp_ref.get('stress_Pa'), '{:.6g}')} Pa, {comp_ref['steps']} steps, "
-          f"{comp_ref['wall_s']:.1f} s.", "",
+          f"mu = {ci['fric']}, local damping {ci['local_damping']}; cloud (porosity "
+          f"{ci['cloud_porosity']}, compress.build, seed {ci['seed']}) in six box walls (linear, "
+          f"E* = {ci['wall_emod']:.2g} Pa) moving inward at {ci['wall_speed_m_s']} m/s. The cloud is "
+          f"first compressed once (float64, safety 0.8, {ci['prep_steps']} steps, "
+          f"{ci['prep_time_s'] * 1e3:.1f} ms simulated) to a mean wall stress of "
+          f"{ci['prep_stress_Pa'] / 1e3:.0f} kPa (box porosity {ci['prep_porosity']:.3f}); from that "
+          f"loaded state (pair histories kept, clock and energy ledger reset, cast to float32 for "
+          f"the float32 runs) every run continues the same compression for {ci['t_final_s'] * 1e3:g} ms. "
+          f"Error measures at exactly t = {ci['t_final_s'] * 1e3:g} ms: mean wall stress over the "
+          f"current face areas (interpolated between the two steps around t) and grain centres "
+          f"(moved back to t along the leapfrog drift), against a float64 run at safety "
+          f"{ci['ref_safety']}: stress {comp_ref['stress_Pa']:.6g} Pa, {comp_ref['steps']} steps, "
+          f"{comp_ref['wall_s']:.1f} s, energy balance {comp_ref['energy_balance_rel']:.1e} of the "
+          f"energy available.", "",
           "| precision | safety | steps | dt range (s) | stress (Pa) | stress err vs ref | "
           "position err rms / R | max / R | energy balance / available | run time (s) |",
           "|---|---|---|---|---|---|---|---|---|---|"]
@@ -387,9 +484,15 @@ def write_markdown(path, meta, cf, impact_ref, impact_rows, comp_info, comp_ref,
                  f"{r['dt_max']:.3g} | {r['stress_Pa']:.5g} | {_g(r.get('err_stress_ref'), '{:.2e}')} | "
                  f"{_g(r.get('err_pos_rms'), '{:.2e}')} | {_g(r.get('err_pos_max'), '{:.2e}')} | "
                  f"{r['energy_balance_rel']:.1e} | {r['wall_s']:.2f} |")
+    L += ["", "### Variable-step kick (1-D model of the impact, pure numpy)", "",
+          "The auto timestep changes every step, but `advance_motion` (jaxdem/dynamics/integrate.py) "
+          "kicks with the new step, v += F/m dt_n, where the staggered leapfrog needs "
+          "(dt_{n-1} + dt_n)/2. The same impact, same dt rule, integrated both ways "
+          "(|1 - e|, e = coefficient of restitution, exact 1):", "",
+          "| safety | engine kick | staggered kick |", "|---|---|---|"]
+    for d in diag:
+        L.append(f"| {d['safety']} | {d['engine_kick']:.2e} | {d['staggered_kick']:.2e} |")
     L += ["", "Plot: `accuracy.png` (error against run time, log-log)."]
-    for line in meta.get("notes", []):
-        L.append(line)
     with open(path, "w") as fh:
         fh.write("\n".join(L) + "\n")
 
@@ -459,7 +562,10 @@ def _clean(o):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--grains", type=int, default=150)
-    ap.add_argument("--t-final", type=float, default=0.020, help="compression time (s)")
+    ap.add_argument("--t-final", type=float, default=0.003,
+                    help="compression time from the loaded state (s)")
+    ap.add_argument("--target-stress", type=float, default=1e5,
+                    help="mean wall stress of the loaded starting state (Pa)")
     ap.add_argument("--cache", action="store_true",
                     help="persistent XLA compilation cache in benchmarks/_work (faster reruns)")
     ap.add_argument("--out", default=RESULTS)
@@ -470,16 +576,23 @@ def main(argv=None):
     t_start = time.perf_counter()
     log = lambda m: print(m, flush=True)          # noqa: E731
     cf, iref, irows = impact_sweep(log)
-    cinfo, cref, crows = compress_sweep(log, args.grains, args.t_final)
+    cinfo, cref, crows = compress_sweep(log, args.grains, args.t_final,
+                                        target_stress=args.target_stress)
+    diag = variable_step_diagnostic()
+    for d in diag:
+        log(f"1-D variable-step model, safety {d['safety']}: |1-e| engine kick "
+            f"{d['engine_kick']:.2e}, staggered kick {d['staggered_kick']:.2e}")
     import platform
     meta = dict(machine=f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPU cores, "
                         f"{jax.devices()[0].platform}",
                 jax=jax.__version__, total_s=time.perf_counter() - t_start)
     data = dict(meta=meta, impact=dict(closed_form=cf, reference=iref, runs=irows),
-                compression=dict(setup=cinfo, reference=cref, runs=crows))
+                compression=dict(setup=cinfo, reference=cref, runs=crows),
+                variable_step_kick_1d=diag)
     with open(os.path.join(args.out, "accuracy.json"), "w") as fh:
         json.dump(_clean(data), fh, indent=1)
-    write_markdown(os.path.join(args.out, "accuracy.md"), meta, cf, iref, irows, cinfo, cref, crows)
+    write_markdown(os.path.join(args.out, "accuracy.md"), meta, cf, iref, irows, cinfo, cref, crows,
+                   diag)
     write_plot(os.path.join(args.out, "accuracy.png"), irows, crows)
     log(f"wrote {args.out}/accuracy.{{json,md,png}} in {meta['total_s']:.0f} s")
 

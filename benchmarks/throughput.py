@@ -50,8 +50,13 @@ LMP_TEMPLATE = os.path.join(HERE, "lammps", "throughput.in")
 D_LO, D_HI = 0.014, 0.020
 DENSITY, YOUNG, POISSON, FRIC = 2650.0, 29e9, 0.15, 0.4
 DT, SKIN, CHUNK = 1e-6, 2e-3, 500
+WINDOW = 100                     # first timed window (steps): the contact-rich start
+RELAX_PRESSURE = 1e5             # Pa: walls back off until the pressure is below this
 PAD = 5 * D_HI                   # domain padding around the tiled packing (m)
 TILES = {500: (1, 1, 1), 5000: (5, 2, 1), 50000: (5, 5, 4)}
+PLAN = {500: (1000, 3), 5000: (1000, 2), 50000: (200, 1)}   # N: (steps, jaxdem repeats)
+PLAN_QUICK = {500: (1000, 1), 5000: (500, 1)}
+LMP_REPEATS, LMP_REPEATS_QUICK = 3, 2
 SINGLE_THREAD_XLA = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
 
 
@@ -59,22 +64,38 @@ SINGLE_THREAD_XLA = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_thr
 # scene
 # ----------------------------------------------------------------------------------------
 def make_packing():
-    """Compress 500 grains between walls (jaxdem, float64) and cache positions and radii."""
+    """Compress 500 grains between walls (jaxdem, float64), then back the walls off until the
+    wall pressure is below RELAX_PRESSURE and let the packing settle; cache positions, radii."""
     import jax
     jax.config.update("jax_enable_x64", True)
-    from jaxdem.procedures.compress import CompressConfig, run
+    import jax.numpy as jnp
+    from jaxdem.procedures.compress import CompressConfig, measure, run
     cfg = CompressConfig(n_grains=500, d_lo=D_LO, d_hi=D_HI, density=DENSITY, young=YOUNG,
                          poisson=POISSON, fric=0.0, target_porosity=0.40)
     t0 = time.time()
     summary, sim, _ = run(cfg, progress=False)
+    print(f"packing: compressed to box porosity {summary['porosity_box']:.4f} at "
+          f"{summary['pressure_Pa'] / 1e6:.2f} MPa ({time.time() - t0:.0f} s)", flush=True)
+    # the walls stop up to 1000 steps late (the MPa range); back them off slowly (local
+    # damping 0.7 still on) so the free packing is released from a moderate stress
+    w = sim.systems.walls
+    sim.systems = sim.systems.replace(walls=w.replace(velocity=-w.normal * 0.02))
+    for _ in range(400):
+        sim.run(200)
+        if measure(sim.system)[0] < RELAX_PRESSURE:
+            break
+    sim.systems = sim.systems.replace(walls=sim.systems.walls.replace(
+        velocity=jnp.zeros_like(w.velocity)))
+    sim.run(5000)
+    p, n = measure(sim.system)
     s = sim.system
     os.makedirs(WORK, exist_ok=True)
     np.savez(PACKING, position=np.asarray(s.bodies.position), radius=np.asarray(s.bodies.radius),
-             wall_point=np.asarray(s.walls.point), pressure=summary["pressure_Pa"],
-             porosity=summary["porosity_box"], seconds=time.time() - t0)
-    print(f"packing: {summary['porosity_box']:.4f} box porosity, "
-          f"{summary['pressure_Pa'] / 1e6:.2f} MPa wall pressure, {time.time() - t0:.0f} s",
-          flush=True)
+             wall_point=np.asarray(s.walls.point), pressure=p, porosity=n,
+             compressed_pressure=summary["pressure_Pa"], compressed_porosity=summary["porosity_box"],
+             seconds=time.time() - t0)
+    print(f"packing: relaxed to box porosity {n:.4f} at {p / 1e3:.1f} kPa, "
+          f"{time.time() - t0:.0f} s in all", flush=True)
 
 
 def scene_arrays(n):
@@ -167,28 +188,47 @@ def jax_worker(n, precision, steps, repeats, warm, out):
     t_rebuild = time.time() - t
     c_warm = compile_total()
 
-    times, rebuilds = [], []
-    for _ in range(repeats):
+    import resource
+    win = min(WINDOW, steps)
+    t_win, t_all, rebuilds, cpu = [], [], [], []
+    contacts_win = None
+    for k in range(repeats):
         sim.systems, sim.nbrs = sys0, list(nbrs0)
         sim.rebuilds, sim.reallocations = 0, 0
+        ru0 = resource.getrusage(resource.RUSAGE_SELF)
         t = time.time()
-        sim.run(steps)
+        sim.run(win)
         jax.block_until_ready(sim.systems)
-        times.append(time.time() - t)
+        t1 = time.time() - t
+        if k == 0:
+            contacts_win = count_contacts(sim.system.bodies.position, r, sim.system.pairs[0].idx)
+        t = time.time()
+        if steps > win:
+            sim.run(steps - win)
+            jax.block_until_ready(sim.systems)
+        t2 = time.time() - t
+        ru1 = resource.getrusage(resource.RUSAGE_SELF)
+        t_win.append(t1)
+        t_all.append(t1 + t2)
+        cpu.append((ru1.ru_utime - ru0.ru_utime + ru1.ru_stime - ru0.ru_stime) / (t1 + t2))
         rebuilds.append(sim.rebuilds)
     s = sim.system
-    res = dict(code="jaxdem", n=n, precision=precision, steps=steps, repeats=repeats,
-               warm_steps=warm, chunk=CHUNK, times_s=times, best_s=min(times),
+    idx = np.asarray(sys0.pairs[0].idx[0])
+    res = dict(code="jaxdem", n=n, precision=precision, steps=steps, window=win,
+               repeats=repeats, warm_steps=warm, chunk=CHUNK, times_s=t_all, best_s=min(t_all),
+               window_times_s=t_win, best_window_s=min(t_win), cpu_per_wall=cpu,
                rebuilds=rebuilds, reallocations=sim.reallocations, pair_capacity=capacity,
+               pairs_used=int(np.sum(idx[0] < n)),
                t_import_s=t_import, t_setup_s=t_setup, t_first_run_s=t_first,
                t_rebuild_first_s=t_rebuild_first, t_rebuild_s=t_rebuild,
                compile_s=dict(setup=c_setup, first_run=c_first, total=c_warm, **events),
                compile_after_warmup_s=compile_total() - c_warm,
-               contacts_start=contacts0,
+               contacts_start=contacts0, contacts_window=contacts_win,
                contacts_end=count_contacts(s.bodies.position, r, s.pairs[0].idx),
                kinetic_end_J=float(s.energy.kinetic), sim_time_end_s=float(s.time),
                devices=str(jax.devices()), xla_flags=os.environ.get("XLA_FLAGS", ""),
-               affinity=sorted(os.sched_getaffinity(0)))
+               affinity=sorted(os.sched_getaffinity(0)), loadavg_end=os.getloadavg())
+    res["window_particle_steps_per_s"] = n * win / res["best_window_s"]
     res["particle_steps_per_s"] = n * steps / res["best_s"]
     with open(out, "w") as fh:
         json.dump(res, fh, indent=1)
@@ -207,14 +247,14 @@ def run_jax(n, precision, cores, steps, repeats, warm, timeout):
         cmd = ["taskset", "-c", "0"] + cmd
     else:
         env.pop("XLA_FLAGS", None)
-    t = time.time()
+    t, load = time.time(), os.getloadavg()
     p = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=timeout)
     if p.returncode != 0 or not os.path.exists(out):
         raise RuntimeError(f"jaxdem worker failed ({' '.join(cmd)}):\n{p.stdout}\n{p.stderr}")
     with open(out) as fh:
         res = json.load(fh)
     res.update(cores=cores, command=("XLA_FLAGS='%s' " % env["XLA_FLAGS"] if cores == 1 else "")
-               + " ".join(cmd[:-1]) + " OUT", process_wall_s=time.time() - t)
+               + " ".join(cmd[:-1]) + " OUT", process_wall_s=time.time() - t, loadavg_start=load)
     return res
 
 
@@ -241,40 +281,66 @@ def lammps_launcher(cores):
     return [mpirun] + extra + ["-np", str(cores), "--bind-to", "core", lmp]
 
 
-def run_lammps(n, cores, steps, timeout):
+def _parse_lammps(log):
+    """Per `run` block: (loop s, procs, steps, atoms, cpu %, pair %, neighbors, builds)."""
+    runs = []
+    for blk in log.split("Loop time of ")[1:]:
+        m = re.match(r"([\d.eE+-]+) on (\d+) procs for (\d+) steps with (\d+) atoms", blk)
+        cpu = re.search(r"([\d.]+)% CPU use", blk)
+        pair = re.search(r"^Pair\s*\|.*\|\s*([\d.]+)\s*$", blk, re.M)
+        nb = re.search(r"Total # of neighbors = (\d+)", blk)
+        bl = re.search(r"Neighbor list builds = (\d+)", blk)
+        runs.append(dict(loop_s=float(m.group(1)), procs=int(m.group(2)), steps=int(m.group(3)),
+                         atoms=int(m.group(4)), cpu_pct=float(cpu.group(1)) if cpu else None,
+                         pair_pct=float(pair.group(1)) if pair else None,
+                         neighbors=int(nb.group(1)) if nb else None,
+                         builds=int(bl.group(1)) if bl else None))
+    marks = {k: (float(c), float(ke), float(er)) for k, c, ke, er in
+             re.findall(r"BENCH (start|window|end) contacts2 (\S+) ke (\S+) erot (\S+)", log)}
+    return [r for r in runs if r["steps"] > 0], marks
+
+
+def run_lammps(n, cores, steps, repeats, timeout):
     x, r, lo, hi = scene_arrays(n)
     data = os.path.join(WORK, f"lmp_{n}.data")
-    if not os.path.exists(data):
-        write_lammps_data(data, x, r, lo, hi)
+    write_lammps_data(data, x, r, lo, hi)
+    win = min(WINDOW, steps)
     cmd = lammps_launcher(cores) + ["-in", LMP_TEMPLATE, "-log", "none", "-var", "data", data,
-                                    "-var", "steps", str(steps), "-var", "dt", repr(DT)]
+                                    "-var", "window", str(win), "-var", "rest",
+                                    str(max(steps - win, 1)), "-var", "dt", repr(DT)]
     env = dict(os.environ, OMP_NUM_THREADS="1")
-    t = time.time()
-    p = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=timeout, cwd=WORK)
-    wall = time.time() - t
-    log = p.stdout + p.stderr
-    with open(os.path.join(WORK, f"lmp_{n}_{cores}c.log"), "w") as fh:
-        fh.write(log)
-    m = re.findall(r"Loop time of ([\d.eE+-]+) on (\d+) procs for (\d+) steps with (\d+) atoms", log)
-    timed = [g for g in m if int(g[2]) == steps]
-    if p.returncode != 0 or not timed:
-        raise RuntimeError(f"LAMMPS failed ({' '.join(cmd)}):\n{log[-3000:]}")
-    loop, procs, _, atoms = timed[0]
-    ends = {k: (float(c), float(ke), float(er)) for k, c, ke, er in
-            re.findall(r"BENCH (start|end) contacts2 (\S+) ke (\S+) erot (\S+)", log)}
-    builds = re.findall(r"Neighbor list builds = (\d+)", log)
-    pair = re.findall(r"^Pair\s*\|\s*\S+\s*\|\s*(\S+)\s*\|\s*\S+\s*\|\s*\S+\s*\|\s*(\S+)", log, re.M)
+    tries = []
+    for k in range(repeats):
+        t, load = time.time(), os.getloadavg()
+        p = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=timeout, cwd=WORK)
+        wall = time.time() - t
+        log = p.stdout + p.stderr
+        with open(os.path.join(WORK, f"lmp_{n}_{cores}c_{k}.log"), "w") as fh:
+            fh.write(log)
+        runs, marks = _parse_lammps(log) if p.returncode == 0 else ([], {})
+        if p.returncode != 0 or len(runs) != 2 or len(marks) != 3:
+            raise RuntimeError(f"LAMMPS failed ({' '.join(cmd)}):\n{log[-3000:]}")
+        tries.append((runs, marks, wall, load))
+    best = min(tries, key=lambda t: t[0][0]["loop_s"] + t[0][1]["loop_s"])
+    runs, marks, wall, load = best
     ver = re.search(r"LAMMPS \(([^)]*)\)", log)
-    res = dict(code="lammps", n=n, precision="float64", cores=cores, steps=steps,
-               best_s=float(loop), procs=int(procs), atoms_end=int(atoms),
-               particle_steps_per_s=n * steps / float(loop),
-               contacts_start=int(round(ends["start"][0] / 2)),
-               contacts_end=int(round(ends["end"][0] / 2)),
-               kinetic_end_J=ends["end"][1] + ends["end"][2],
-               neighbor_builds=int(builds[1]) if len(builds) > 1 else None,
-               pair_fraction_pct=float(pair[1][1]) if len(pair) > 1 else None,
-               version=ver.group(1) if ver else "?", process_wall_s=wall,
+    total = runs[0]["loop_s"] + runs[1]["loop_s"]
+    res = dict(code="lammps", n=n, precision="float64", cores=cores, steps=steps, window=win,
+               repeats=repeats, times_s=[t[0][0]["loop_s"] + t[0][1]["loop_s"] for t in tries],
+               best_s=total, window_times_s=[t[0][0]["loop_s"] for t in tries],
+               best_window_s=min(t[0][0]["loop_s"] for t in tries),
+               procs=runs[0]["procs"], atoms_end=runs[1]["atoms"],
+               contacts_start=int(round(marks["start"][0] / 2)),
+               contacts_window=int(round(marks["window"][0] / 2)),
+               contacts_end=int(round(marks["end"][0] / 2)),
+               kinetic_end_J=marks["end"][1] + marks["end"][2],
+               neighbor_builds=runs[0]["builds"] + runs[1]["builds"],
+               neighbors=runs[0]["neighbors"], cpu_pct=[r["cpu_pct"] for r in runs],
+               pair_pct=[r["pair_pct"] for r in runs],
+               version=ver.group(1) if ver else "?", process_wall_s=wall, loadavg_start=load,
                command=" ".join(cmd))
+    res["particle_steps_per_s"] = n * steps / total
+    res["window_particle_steps_per_s"] = n * win / res["best_window_s"]
     return res
 
 
@@ -301,8 +367,8 @@ def versions():
     except Exception:
         pass
     try:
-        import jax_md
-        v["jax_md"] = getattr(jax_md, "__version__", "?")
+        from importlib.metadata import version
+        v["jax_md"] = version("jax-md")
     except Exception:
         pass
     return v
@@ -321,25 +387,44 @@ def write_markdown(path, results, meta):
     L.append(f"| software | " + ", ".join(f"{k} {v}" for k, v in meta["versions"].items())
              + f", LAMMPS {meta.get('lammps_version', '?')} |\n")
     L.append("## Throughput (particle-steps per second, steady state)\n")
-    L.append("Ratio = jaxdem / LAMMPS at the same N and cores (LAMMPS is always float64).\n")
-    L.append("| N | cores | steps | code | precision | time (s) | particle-steps/s | ratio "
-             "| rebuilds | contacts start / end | KE end (J) |")
-    L.append("|---:|---:|---:|---|---|---:|---:|---:|---:|---|---:|")
+    L.append("Ratio = jaxdem / LAMMPS at the same N and cores (LAMMPS is always float64). "
+             f"'all steps' is the whole timed run; 'first {WINDOW}' is its first {WINDOW} "
+             "steps alone, while the released packing still has most of its contacts. Best of "
+             "the repeats for each code.\n")
+    L.append(f"| N | cores | code | precision | steps | time (s) | particle-steps/s | ratio | "
+             f"first {WINDOW}: particle-steps/s | ratio | rebuilds | contacts start / "
+             f"{WINDOW} / end | KE end (J) |")
+    L.append("|---:|---:|---|---|---:|---:|---:|---:|---:|---:|---:|---|---:|")
     for n in meta["sizes"]:
         for c in (1, 2):
             l = lm.get((n, c))
             rows = [r for r in jx if r["n"] == n and r["cores"] == c]
             if l:
-                L.append(f"| {n} | {c} | {l['steps']} | LAMMPS ({l['procs']} MPI) | float64 | "
+                L.append(f"| {n} | {c} | LAMMPS ({l['procs']} MPI) | float64 | {l['steps']} | "
                          f"{l['best_s']:.3f} | {l['particle_steps_per_s']:.3g} | 1 | "
-                         f"{l['neighbor_builds']} | {l['contacts_start']} / {l['contacts_end']} | "
+                         f"{l['window_particle_steps_per_s']:.3g} | 1 | {l['neighbor_builds']} | "
+                         f"{l['contacts_start']} / {l['contacts_window']} / {l['contacts_end']} | "
                          f"{l['kinetic_end_J']:.4g} |")
             for r in sorted(rows, key=lambda r: r["precision"]):
                 ratio = r["particle_steps_per_s"] / l["particle_steps_per_s"] if l else float("nan")
-                L.append(f"| {n} | {c} | {r['steps']} | jaxdem | {r['precision']} | "
+                rw = (r["window_particle_steps_per_s"] / l["window_particle_steps_per_s"]
+                      if l else float("nan"))
+                L.append(f"| {n} | {c} | jaxdem | {r['precision']} | {r['steps']} | "
                          f"{r['best_s']:.3f} | {r['particle_steps_per_s']:.3g} | {ratio:.3f} | "
-                         f"{max(r['rebuilds'])} | {r['contacts_start']} / {r['contacts_end']} | "
-                         f"{r['kinetic_end_J']:.4g} |")
+                         f"{r['window_particle_steps_per_s']:.3g} | {rw:.3f} | "
+                         f"{max(r['rebuilds'])} | {r['contacts_start']} / {r['contacts_window']} / "
+                         f"{r['contacts_end']} | {r['kinetic_end_J']:.4g} |")
+    L.append("\nCandidate pairs: jaxdem computes every slot of its fixed-capacity list; LAMMPS "
+             "loops over its size-dependent (R_i + R_j + skin) half list.\n")
+    L.append("| N | jaxdem pairs in list (cutoff 2 R_max + skin) | jaxdem slots computed | "
+             "LAMMPS neighbors |")
+    L.append("|---:|---:|---:|---:|")
+    for n in meta["sizes"]:
+        r = next((r for r in jx if r["n"] == n), None)
+        l = lm.get((n, 1))
+        if r:
+            L.append(f"| {n} | {r['pairs_used']} | {r['pair_capacity']} | "
+                     f"{l['neighbors'] if l else '-'} |")
     L.append("\n## jaxdem compile / setup time (s, excluded from the throughput above)\n")
     L.append("| N | cores | precision | setup (lists + init) | first run (warm-up steps, "
              "incl. compile) | first rebuild | later rebuild | XLA compile total | "
@@ -350,6 +435,16 @@ def write_markdown(path, results, meta):
                  f"{r['t_first_run_s']:.2f} ({r['warm_steps']}) | {r['t_rebuild_first_s']:.2f} | "
                  f"{r['t_rebuild_s']:.3f} | {r['compile_s']['total']:.2f} | "
                  f"{r['compile_after_warmup_s']:.2f} |")
+    L.append("\n## Load on the machine\n")
+    L.append("1-minute load average when each measurement started (other jobs on this 2-core "
+             "machine inflate the times; best-of-repeats is reported):\n")
+    L.append("| code | N | precision | cores | load | CPU use |")
+    L.append("|---|---:|---|---:|---:|---|")
+    for r in results:
+        use = (f"{max(r['cpu_per_wall']):.2f} CPU-s per s" if r["code"] == "jaxdem"
+               else "LAMMPS: " + ", ".join(f"{c}%" for c in r["cpu_pct"]))
+        L.append(f"| {r['code']} | {r['n']} | {r['precision']} | {r['cores']} | "
+                 f"{r['loadavg_start'][0]:.2f} | {use} |")
     L.append("\n## What was timed\n")
     L.extend(f"- {s}" for s in meta["notes"])
     L.append("\n## Commands\n")
@@ -409,14 +504,15 @@ def main():
         subprocess.run([sys.executable, os.path.abspath(__file__), "--_packing"], env=env,
                        check=True, timeout=900)
     sizes = [500, 5000] if a.quick else [500, 5000, 50000]
-    plan = {500: (1000, 3), 5000: (1000, 2), 50000: (200, 1)}   # steps, jaxdem repeats
+    plan = dict(PLAN_QUICK if a.quick else PLAN)
+    lmp_rep = LMP_REPEATS_QUICK if a.quick else LMP_REPEATS
     have_lmp = shutil.which("lmp") is not None and not a.no_lammps
     results = []
     for n in sizes:
         steps, rep = plan[n]
         for cores in (1, 2):
             if have_lmp:
-                r = run_lammps(n, cores, steps, timeout=900)
+                r = run_lammps(n, cores, steps, lmp_rep, timeout=900)
                 results.append(r)
                 print(f"N={n:6d} {cores}c LAMMPS  float64: {r['particle_steps_per_s']:.3g} "
                       f"particle-steps/s ({r['best_s']:.2f} s, {r['neighbor_builds']} builds, "
@@ -431,33 +527,45 @@ def main():
                       flush=True)
     pk = np.load(PACKING)
     notes = [
-        f"Scene: cached 500-grain packing from jaxdem.procedures.compress (frictionless, "
-        f"target box porosity 0.40; reached {float(pk['porosity']):.4f} at "
-        f"{float(pk['pressure']) / 1e6:.1f} MPa wall pressure), tiled {TILES} times; walls "
-        f"removed, so the free packing starts at rest and expands under its stored contact "
-        f"forces. Diameters U(14,20) mm, E 29 GPa, nu 0.15, rho 2650, mu 0.4, no damping "
-        f"(no local damping, no dashpot) in both codes.",
-        f"Contacts: jaxdem hill law (Hertz + Mindlin shear with incremental history); "
-        f"LAMMPS `pair_style granular`, `hertz/material 29e9 0.0 0.15 tangential mindlin NULL 0.0 "
-        f"0.4` (same Hertz and Mindlin stiffness formulas), `fix nve/sphere`.",
+        f"Scene: a 500-grain packing from jaxdem.procedures.compress (frictionless, walls stop "
+        f"at target box porosity 0.40; they stopped late, at "
+        f"{float(pk['compressed_porosity']):.4f} and {float(pk['compressed_pressure']) / 1e6:.1f} "
+        f"MPa), walls then backed off to {float(pk['pressure']) / 1e3:.0f} kPa (box porosity "
+        f"{float(pk['porosity']):.4f}) and settled; cached in benchmarks/_work/packing500.npz. "
+        f"Tiled {TILES} copies side by side (shift = the grains' extent, so copies only touch); "
+        f"walls removed; domain padded by {PAD} m. Bodies start at rest; diameters U(14,20) mm, "
+        f"E 29 GPa, nu 0.15, rho 2650, mu 0.4; no damping in either code (no local damping, "
+        f"no dashpot; LAMMPS damping coefficient 0).",
+        "The free packing unloads from its surface (an elastic wave, ~0.1-0.3 ms across a "
+        "13 cm cube): contacts fall from ~2.3 per grain to nearly none within ~300 steps at "
+        "N=500 and 5000, while the grains hardly move (no or few rebuilds). The all-steps "
+        f"numbers therefore mostly time a dense contact-free state; the first-{WINDOW}-steps "
+        "numbers time the contact-rich start. The 50000 block is larger and keeps more contacts.",
+        "Contacts: jaxdem hill law (Hertz + Mindlin shear with incremental history); "
+        "LAMMPS `pair_style granular`, `hertz/material 29e9 0.0 0.15 tangential mindlin NULL "
+        "0.0 0.4` (same Hertz and Mindlin stiffness formulas), `fix nve/sphere`.",
         f"dt = {DT} s fixed, skin {SKIN} m; lists checked every step and rebuilt when a body "
         f"moved more than skin/2 (LAMMPS `neighbor {SKIN} bin`, `neigh_modify delay 0 every 1 "
-        f"check yes`). Same number of steps in both codes: {plan}.",
-        "jaxdem time: wall time of `Simulation.run(steps)` (chunk 500: compiled lax.while_loop "
-        "chunks, host-side rebuilds included), after a 20-step warm-up run and two explicit "
-        "rebuilds that compile everything; state reset to the initial one before each timed "
-        "repeat; best of the repeats. One fresh Python subprocess per (N, precision, cores).",
-        "jaxdem compile: setup = Simulation() (jax-md allocation + compiled init), first run = "
-        "the 20 warm-up steps including compilation of the chunk loop, XLA compile total = "
-        "trace + lower + backend compile durations from jax.monitoring during setup and warm-up.",
-        "LAMMPS time: 'Loop time' of the timed `run` (excludes setup and the `run 0` contact "
-        "counts before/after). LAMMPS is float64.",
+        f"check yes`). Same number of steps in both codes, N: (steps, jaxdem repeats) = {plan}; "
+        f"LAMMPS best of {lmp_rep} processes.",
+        f"jaxdem time: wall time of `Simulation.run({WINDOW})` + `Simulation.run(steps - "
+        f"{WINDOW})` (chunk {CHUNK}: compiled lax.while_loop chunks of the vmapped step, host "
+        "loop, host-side rebuilds included) after a 20-step warm-up run and two explicit "
+        "rebuilds that compiled everything (no compilation happened in the timed runs: see "
+        "the compile table); state reset to the initial one before each repeat; best repeat. "
+        "One fresh Python subprocess per (N, precision, cores).",
+        "jaxdem compile: setup = `Simulation()` (jax-md allocation, run op by op, + compiled "
+        "init), first run = the 20 warm-up steps including compilation of the chunk loop, "
+        "first rebuild = jax-md update + history remap compile; XLA compile total = trace + "
+        "lower + backend-compile durations reported by jax.monitoring during setup and warm-up.",
+        f"LAMMPS time: 'Loop time' of `run {WINDOW}` + `run steps-{WINDOW}` (excludes read_data, "
+        "setup and the untimed `run 0` that count contacts before, between and after).",
         "1 core: `taskset -c 0` for both; jaxdem with XLA_FLAGS='" + SINGLE_THREAD_XLA + "'. "
-        "2 cores: jaxdem unpinned (default XLA threading), LAMMPS `mpirun -np 2 --bind-to core` "
-        "(the installed LAMMPS has no OPENMP package).",
-        "Contacts: jaxdem counts candidate pairs with gap < 0; LAMMPS sums compute contact/atom / 2."
-        " KE end: translational + rotational kinetic energy after the run (jaxdem: at the last "
-        "integer time, one step earlier than LAMMPS).",
+        "2 cores: jaxdem unpinned with default XLA threading; LAMMPS `mpirun -np 2 --bind-to "
+        "core` (the installed LAMMPS has no OPENMP package, so -sf omp is unavailable).",
+        "Contacts: jaxdem counts list pairs with gap < 0; LAMMPS sums compute contact/atom / 2. "
+        "KE end: translational + rotational kinetic energy after the run (jaxdem's ledger value "
+        "is at the last integer time, one step earlier than LAMMPS's).",
     ]
     lmp_ver = next((r["version"] for r in results if r["code"] == "lammps"), None)
     meta = dict(date=datetime.datetime.now().isoformat(timespec="seconds"),

@@ -37,13 +37,21 @@ class ContactSums:
         return jax.tree_util.tree_map(jnp.add, self, o)
 
 
-def _pair_contacts(inter, params, plist: PairList, b, dt, near_gap):
+def pair_geometry(plist: PairList, b):
+    """Kinematics of every slot of a pair list; (geometry, i, j clipped to bodies, valid)."""
     n = b.n
     i, j = plist.idx[0], plist.idx[1]
     valid = (i < n) & (j < n)
     ic, jc = jnp.clip(i, 0, n - 1), jnp.clip(j, 0, n - 1)
     g = ball_ball(b.position[ic], b.position[jc], b.radius[ic], b.radius[jc], b.velocity[ic],
                   b.velocity[jc], b.omega[ic], b.omega[jc], valid)
+    return g, ic, jc, valid
+
+
+def _pair_contacts(inter, params, plist: PairList, b, dt, near_gap):
+    n = b.n
+    i, j = plist.idx[0], plist.idx[1]
+    g, ic, jc, valid = pair_geometry(plist, b)
     if inter.law == "hill":
         res = hill_contact(g, plist.history, b.radius[ic], b.radius[jc], b.young[ic], b.young[jc],
                            b.poisson[ic], b.poisson[jc], b.mass[ic], b.mass[jc], params, dt,

@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxdem import validation as V
-from jaxdem.contacts.geometry import ball_ball
+from jaxdem.dynamics.forces import pair_geometry
 from jaxdem.contacts.hill import DRY, WET, HillParams
 
 
@@ -39,13 +39,7 @@ def wet_contacts(system, suction, gap, interaction=0):
     """Pure: suction on, moisture state WET for pairs with gap <= `gap`, DRY otherwise."""
     p = system.params[interaction]
     plist = system.pairs[interaction]
-    b = system.bodies
-    n = b.n
-    i, j = plist.idx[0], plist.idx[1]
-    valid = (i < n) & (j < n)
-    ic, jc = jnp.clip(i, 0, n - 1), jnp.clip(j, 0, n - 1)
-    g = ball_ball(b.position[ic], b.position[jc], b.radius[ic], b.radius[jc], b.velocity[ic],
-                  b.velocity[jc], b.omega[ic], b.omega[jc], valid)
+    g, _, _, valid = pair_geometry(plist, system.bodies)
     wet = valid & (g.gap <= gap)
     h = plist.history.replace(moisture=jnp.where(wet, WET, DRY).astype(jnp.int32))
     pairs = list(system.pairs)

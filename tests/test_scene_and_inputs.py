@@ -1,0 +1,112 @@
+"""Scenes compile only what they use; bad input fails before compilation; instability is
+reported with the step and the body; states round-trip through HDF5."""
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxdem.bodies import box_walls, make_spheres, make_walls
+from jaxdem.dynamics.step import make_step
+from jaxdem.io.hdf5 import load_tree, save_tree
+from jaxdem.scene import (PairInteraction, Scene, TimestepPolicy, hill_params, linear_params,
+                          make_system)
+from jaxdem.simulate import InstabilityError, Simulation, prepare
+from jaxdem.validation import ConfigError
+
+from helpers import packing, two_spheres
+
+
+def _hlo(sc, s):
+    return jax.jit(make_step(sc)).lower(prepare(sc, s)).as_text(debug_info=True)
+
+
+def test_scene_traces_only_its_kernels():
+    sc, s = two_spheres(5e-3, 5e-3, 1e-4)
+    dry = _hlo(sc, s)
+    assert "pair_hill" in dry
+    for absent in ("hill_suction", "hill_dashpot", "plane_walls", "cylinder_walls",
+                   "local_damping", "pair_linear"):
+        assert absent not in dry
+    wet_sc, wet_s = two_spheres(5e-3, 5e-3, 1e-4, wet=True, damping=0.7)
+    wet = _hlo(wet_sc, wet_s)
+    assert "hill_suction" in wet and "local_damping" in wet
+    sc_w, s_w = packing(n=20, porosity=0.8)
+    walls = _hlo(sc_w, s_w)
+    assert "plane_walls" in walls and "cylinder_walls" not in walls
+
+
+@pytest.mark.parametrize("kw,field", [
+    (dict(radius=-1e-3), "radius"), (dict(density=0.0), "density"), (dict(young=-1.0), "young"),
+    (dict(poisson=0.6), "poisson"), (dict(poisson=-1.0), "poisson"),
+    (dict(position=[[0, 0, np.nan]]), "position")])
+def test_bad_body_input_names_the_field(kw, field):
+    args = dict(position=[[0.0, 0, 0]], radius=1e-3)
+    args.update(kw)
+    with pytest.raises(ConfigError, match=field):
+        make_spheres(**args)
+
+
+def test_bad_contact_and_wall_input():
+    with pytest.raises(ConfigError, match="hill.fric"):
+        hill_params(fric=-0.1)
+    with pytest.raises(ConfigError, match="linear.emod"):
+        linear_params(-5e8)
+    with pytest.raises(ConfigError, match=r"\[0.0, 1.0\]"):
+        hill_params(damp=1.5)
+    plane = dict(normal=[0, 0, 1.0], half_u=0.1, half_v=0.1, emod=5e8)
+    with pytest.raises(ConfigError, match="walls overlap"):
+        # floor above the ceiling: the planes face each other with no room between them
+        make_walls([dict(plane, point=[0, 0, 0.2]), dict(plane, point=[0, 0, 0.1], normal=[0, 0, -1.0])])
+    with pytest.raises(ConfigError, match="walls overlap"):
+        make_walls([dict(plane, point=[0, 0, 0]), dict(plane, point=[0.05, 0, 0])])
+    with pytest.raises(ConfigError, match="box"):
+        box_walls([0, 0, 0], [0.1, -0.1, 0.1], emod=5e8)
+    with pytest.raises(ConfigError, match="scene.skin"):
+        Scene((PairInteraction("g"),), (0, 0, 0), (1, 1, 1), skin=-1.0)
+    with pytest.raises(ConfigError, match="law"):
+        PairInteraction("g", law="jkr")
+
+
+def test_body_outside_domain_is_rejected_before_compiling():
+    sc, s = two_spheres(5e-3, 5e-3, 1e-4)
+    b = make_spheres([[0, 0, 0], [0.2, 0, 0]], 5e-3)
+    with pytest.raises(ConfigError, match="outside the scene domain"):
+        make_system(sc, b, params=(hill_params(),))
+
+
+def test_instability_is_reported_with_step_and_body():
+    # a fixed timestep 1000x above the contact's stability limit blows up
+    sc, s = two_spheres(5e-3, 5e-3, -1e-5, dt=2e-5)
+    with pytest.raises(InstabilityError) as err:
+        Simulation(sc, s).run(2000)
+    e = err.value
+    assert e.step > 0 and e.body in (0, 1)
+    assert "step" in str(e) and "body" in str(e)
+
+
+def test_body_escaping_every_wall_is_reported():
+    sc, s = two_spheres(5e-3, 5e-3, 5e-3, v_closing=-200.0, dt=1e-6)   # flying apart
+    with pytest.raises(InstabilityError, match="left the scene domain") as err:
+        Simulation(sc, s).run(2000)
+    assert err.value.body in (0, 1)
+
+
+def test_hdf5_roundtrip_is_bit_exact_and_resume_continues(tmp_path):
+    sc, s = packing(n=40, porosity=0.72, shrink=1.02, seed=4, dt=1e-6)
+    sim = Simulation(sc, s)
+    sim.run(200)
+    path = tmp_path / "state.h5"
+    sim.save(path)
+    back = load_tree(path, sim.systems, "system")
+    for a, b in zip(jax.tree_util.tree_leaves(sim.systems), jax.tree_util.tree_leaves(back)):
+        assert a.dtype == b.dtype
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    # resume from the file and continue: equal (to round-off of the rebuilt list) to going on
+    sim.run(200)
+    resumed = Simulation(sc, jax.tree_util.tree_map(lambda a: a[0], back))
+    assert int(resumed.system.step) == 200
+    resumed.run(200)
+    d = np.abs(np.asarray(sim.system.bodies.position) - np.asarray(resumed.system.bodies.position))
+    assert d.max() < 1e-12
