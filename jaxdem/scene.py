@@ -24,6 +24,7 @@ from jaxdem.tree import pytree
 from jaxdem import validation as V
 
 LAWS = ("hill", "linear")
+BOND_LAWS = ("pbond", "beam")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -40,6 +41,17 @@ class PairInteraction:
         V.check_choice(f"interaction '{self.name}'.law", self.law, LAWS)
         if self.law != "hill" and (self.wet or self.dashpot):
             raise V.ConfigError(f"interaction '{self.name}': wet/dashpot apply to the hill law only")
+
+
+@dataclasses.dataclass(frozen=True)
+class BondInteraction:
+    """A static list of bonded pairs (grid ribs and junctions) using `law`: 'pbond' (linear
+    parallel bond) or 'beam'. Bonded pairs never also get an unbonded contact."""
+    name: str
+    law: str = "pbond"
+
+    def __post_init__(self):
+        V.check_choice(f"bond interaction '{self.name}'.law", self.law, BOND_LAWS)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -73,6 +85,7 @@ class Scene:
     local_damping: bool = False
     energy_factor: float = 2.0
     energy_floor: float = 1e-20
+    bonds: Tuple[BondInteraction, ...] = ()
 
     def __post_init__(self):
         lo, hi = np.asarray(self.domain_lo, float), np.asarray(self.domain_hi, float)
@@ -122,22 +135,30 @@ class System:
     """Dynamic state of one specimen (add a leading axis for a vmapped batch).
 
     pairs / params: one PairList and one HillParams|LinearParams per scene interaction.
+    bonds / bond_params: one BondList and one ParallelBondParams|BeamParams per scene bond
+    interaction.
     plane_history (N,P) and cyl_history (N,C): ball-wall contact history.
     x_ref (N,3): positions when the pair lists were built. stiffness (N,2): per-body sum
-    of translational / rotational contact stiffness from the last force evaluation.
-    strain: stored contact energy at the current positions.
+    of translational / rotational contact stiffness from the last force evaluation; load
+    (N,) the sum of contact force magnitudes on each body (for the equilibrium ratio).
+    strain: stored contact energy at the current positions. dt: the next step; dt_prev:
+    the last one (the velocity kick spans their mean).
     """
     bodies: Spheres
     walls: Walls
     pairs: tuple
     params: tuple
+    bonds: tuple
+    bond_params: tuple
     plane_history: PairHistory
     cyl_history: PairHistory
     x_ref: jax.Array
     stiffness: jax.Array
+    load: jax.Array
     strain: jax.Array
     gravity: jax.Array
     dt: jax.Array
+    dt_prev: jax.Array
     time: jax.Array
     step: jax.Array
     energy: Energy
@@ -191,10 +212,12 @@ def check_system_inputs(scene: Scene, bodies: Spheres, walls: Walls, params):
 
 
 def make_system(scene: Scene, bodies: Spheres, walls: Walls | None = None, params=(),
-                dt=1e-6, gravity=(0.0, 0.0, 0.0)) -> System:
-    """Assemble a System with empty pair lists (the simulation driver fills them)."""
+                dt=1e-6, gravity=(0.0, 0.0, 0.0), bonds=(), bond_params=()) -> System:
+    """Assemble a System with empty pair lists (the simulation driver fills them).
+    bonds: one (2, B) int array of bonded pairs per scene bond interaction."""
     walls = no_walls(bodies.position.dtype) if walls is None else walls
     check_system_inputs(scene, bodies, walls, params)
+    bond_lists = check_bonds(scene, bodies, bonds, bond_params)
     V.check_positive("dt", dt)
     dtype = bodies.position.dtype
     n = bodies.n
@@ -202,12 +225,50 @@ def make_system(scene: Scene, bodies: Spheres, walls: Walls | None = None, param
     pairs = tuple(PairList(jnp.full((2, 0), n, jnp.int32), PairHistory.zeros(0, dtype))
                   for _ in scene.interactions)
     return System(bodies=bodies, walls=walls, pairs=pairs, params=tuple(params),
+                  bonds=bond_lists, bond_params=tuple(bond_params),
                   plane_history=_wall_history(n, walls.n_planes, dtype),
                   cyl_history=_wall_history(n, walls.n_cylinders, dtype),
-                  x_ref=bodies.position, stiffness=jnp.zeros((n, 2), dtype), strain=zero,
-                  gravity=jnp.asarray(gravity, dtype), dt=jnp.asarray(dt, dtype), time=zero,
+                  x_ref=bodies.position, stiffness=jnp.zeros((n, 2), dtype),
+                  load=jnp.zeros((n,), dtype), strain=zero,
+                  gravity=jnp.asarray(gravity, dtype), dt=jnp.asarray(dt, dtype),
+                  dt_prev=jnp.asarray(dt, dtype), time=zero,
                   step=jnp.zeros((), jnp.int32),
                   energy=Energy(zero, zero, zero, zero, zero, zero, zero, zero))
+
+
+def check_bonds(scene, bodies, bonds, bond_params):
+    from jaxdem.contacts.bonds import BeamParams, BondState, ParallelBondParams
+    from jaxdem.neighbors.pairs import BondList
+    if len(bonds) != len(scene.bonds) or len(bond_params) != len(scene.bonds):
+        raise V.ConfigError(f"bonds: need one bond array and one params entry per scene bond "
+                            f"interaction ({len(scene.bonds)})")
+    out = []
+    x = np.asarray(bodies.position)
+    dtype = bodies.position.dtype
+    for inter, idx, p in zip(scene.bonds, bonds, bond_params):
+        idx = np.asarray(idx)
+        if idx.ndim != 2 or idx.shape[0] != 2:
+            raise V.ConfigError(f"bonds '{inter.name}': shape must be (2, B); got {idx.shape}")
+        if idx.size and (idx.min() < 0 or idx.max() >= bodies.n or np.any(idx[0] == idx[1])):
+            raise V.ConfigError(f"bonds '{inter.name}': indices must be distinct bodies in [0, {bodies.n})")
+        want = ParallelBondParams if inter.law == "pbond" else BeamParams
+        if not isinstance(p, want):
+            raise V.ConfigError(f"bond params for '{inter.name}' must be {want.__name__}")
+        for f in dataclasses.fields(p):
+            V.check_positive(f"{inter.name}.{f.name}", getattr(p, f.name)) if f.name != "poisson" \
+                else V.check_poisson(f"{inter.name}.poisson", getattr(p, f.name))
+        b = idx.shape[1]
+        d = x[idx[1]] - x[idx[0]]
+        n = d / np.linalg.norm(d, axis=1, keepdims=True)
+        # frame t1: the component of +z normal to the bond (the grid normal for flat grids)
+        t = np.array([0.0, 0.0, 1.0]) - n[:, 2:3] * n
+        bad = np.linalg.norm(t, axis=1) < 1e-9
+        t[bad] = np.cross(n[bad], [1.0, 0.0, 0.0])
+        t /= np.linalg.norm(t, axis=1, keepdims=True)
+        z = jnp.zeros((b,), dtype)
+        state = BondState(z, jnp.zeros((b, 3), dtype), z, jnp.zeros((b, 3), dtype), jnp.asarray(t, dtype))
+        out.append(BondList(jnp.asarray(idx, jnp.int32), state))
+    return tuple(out)
 
 
 def _wall_history(n, w, dtype):

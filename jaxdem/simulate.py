@@ -19,10 +19,14 @@ import numpy as np
 from jaxdem.bodies.spheres import GRAIN
 from jaxdem.dynamics.integrate import advance_motion
 from jaxdem.dynamics.step import (OK, STATUS_TEXT, TOO_FAST, initialize, make_step, refresh,
-                                  stability_status)
+                                  stability_status, velocity_kick)
 from jaxdem.contacts.geometry import PairHistory
 from jaxdem.neighbors.pairs import PairFinder, PairList, remap_history
 from jaxdem.scene import interaction_cutoff
+
+
+class ConvergenceError(RuntimeError):
+    """A run_until criterion was not met within its step limit (the state is kept)."""
 
 
 class InstabilityError(RuntimeError):
@@ -34,7 +38,8 @@ class InstabilityError(RuntimeError):
 
 def guard_ok(scene, system):
     """True while the next step keeps every body within skin/2 of where the lists were built."""
-    b, *_ = advance_motion(system.bodies, system.dt, scene.local_damping)
+    b, *_ = advance_motion(system.bodies, system.dt, scene.local_damping,
+                           velocity_kick(scene, system))
     disp2 = jnp.max(jnp.sum((b.position - system.x_ref) ** 2, -1))
     return disp2 <= (0.5 * scene.skin) ** 2
 
@@ -77,6 +82,11 @@ def _compiled(scene, record_fn, chunk):
     init = jax.jit(jax.vmap(partial(initialize, scene)))
     again = jax.jit(jax.vmap(partial(refresh, scene)))
     return run, init, again
+
+
+@lru_cache(maxsize=None)
+def _criterion(fn):
+    return jax.jit(jax.vmap(fn))
 
 
 @lru_cache(maxsize=None)
@@ -190,6 +200,18 @@ class Simulation:
         if not records:
             return None
         return jax.tree_util.tree_map(lambda *a: np.concatenate(a, 0), *records)
+
+    def run_until(self, criterion, max_steps, every=500, name="criterion", progress=False):
+        """Run chunks of `every` steps until the pure, scalar-valued `criterion(System)` holds
+        for every member. Returns the steps taken; raises ConvergenceError after max_steps."""
+        check = _criterion(criterion)
+        done = 0
+        while not bool(np.all(np.asarray(check(self.systems)))):
+            if done >= max_steps:
+                raise ConvergenceError(f"{name} not reached within {max_steps} steps")
+            self.run(min(every, max_steps - done), progress=progress)
+            done += min(every, max_steps - done)
+        return done
 
     def save(self, path, attrs=None):
         from jaxdem.io.hdf5 import save_tree

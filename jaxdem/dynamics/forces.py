@@ -11,17 +11,20 @@ import jax.numpy as jnp
 from jaxdem.contacts.geometry import ContactGeometry, PairHistory, ball_ball, safe_norm
 from jaxdem.contacts.hill import hill_contact
 from jaxdem.contacts.linear import LinearParams, linear_contact
+from jaxdem.contacts.bonds import beam_stiffness, bond_update, parallel_bond_stiffness
 from jaxdem.neighbors.pairs import PairList
 from jaxdem.tree import pytree
 
 
 @pytree
 class ContactSums:
-    """Per-body force (N,3), moment (N,3), stiffness (N,2) [translational, rotational]; and
-    scalars: strain energy, slip and damping dissipation, moisture work of this step."""
+    """Per-body force (N,3), moment (N,3), stiffness (N,2) [translational, rotational], load
+    (N,) sum of contact force magnitudes; and scalars: strain energy, slip and damping
+    dissipation, moisture work of this step."""
     force: jax.Array
     moment: jax.Array
     stiffness: jax.Array
+    load: jax.Array
     strain: jax.Array
     slip: jax.Array
     damping: jax.Array
@@ -31,7 +34,7 @@ class ContactSums:
     def zeros(n, dtype):
         z = jnp.zeros((), dtype)
         return ContactSums(jnp.zeros((n, 3), dtype), jnp.zeros((n, 3), dtype),
-                           jnp.zeros((n, 2), dtype), z, z, z, z)
+                           jnp.zeros((n, 2), dtype), jnp.zeros((n,), dtype), z, z, z, z)
 
     def __add__(self, o):
         return jax.tree_util.tree_map(jnp.add, self, o)
@@ -63,15 +66,39 @@ def _pair_contacts(inter, params, plist: PairList, b, dt, near_gap):
     k_t = res.stiffness_n + res.stiffness_s
     k_r1 = res.stiffness_s * jnp.sum(g.arm1**2, -1)
     k_r2 = res.stiffness_s * jnp.sum(g.arm2**2, -1)
-    # one scatter for both ends: columns force(3), moment(3), k_tran, k_rot
-    v1 = jnp.concatenate([-f2, jnp.cross(g.arm1, -f2), k_t[:, None], k_r1[:, None]], axis=1)
-    v2 = jnp.concatenate([f2, jnp.cross(g.arm2, f2), k_t[:, None], k_r2[:, None]], axis=1)
-    ids = jnp.concatenate([jnp.where(valid, i, n), jnp.where(valid, j, n)])
-    tot = jax.ops.segment_sum(jnp.concatenate([v1, v2]), ids, num_segments=n + 1)[:n]
-    sums = ContactSums(tot[:, 0:3], tot[:, 3:6], tot[:, 6:8], jnp.sum(res.strain),
+    f, m, stiff, load = _scatter(n, i, j, valid, f2, jnp.zeros_like(f2), g.arm1, g.arm2, k_t, k_r1,
+                                 k_r2)
+    sums = ContactSums(f, m, stiff, load, jnp.sum(res.strain),
                        jnp.sum(res.slip), jnp.sum(res.damping),
                        jnp.sum(res.moisture_power) * dt)
     return sums, PairList(plist.idx, res.history), res
+
+
+def _scatter(n, i, j, valid, f2, m2, arm1, arm2, k_t, k_r1, k_r2):
+    """Sum pair forces (f2, m2 on piece 2; the opposite on piece 1) and stiffnesses per body."""
+    mag = safe_norm(f2)[:, None]
+    v1 = jnp.concatenate([-f2, jnp.cross(arm1, -f2) - m2, k_t[:, None], k_r1[:, None], mag], axis=1)
+    v2 = jnp.concatenate([f2, jnp.cross(arm2, f2) + m2, k_t[:, None], k_r2[:, None], mag], axis=1)
+    ids = jnp.concatenate([jnp.where(valid, i, n), jnp.where(valid, j, n)])
+    tot = jax.ops.segment_sum(jnp.concatenate([v1, v2]), ids, num_segments=n + 1)[:n]
+    return tot[:, 0:3], tot[:, 3:6], tot[:, 6:8], tot[:, 8]
+
+
+def _bond_contacts(inter, params, blist, b, dt):
+    g, ic, jc, valid = pair_geometry(blist, b)
+    if inter.law == "pbond":
+        k = parallel_bond_stiffness(params, b.radius[ic], b.radius[jc])
+    else:
+        k = beam_stiffness(params)
+    f2, m2, state, strain = bond_update(g, b.omega[ic], b.omega[jc], blist.state, k, dt)
+    ks = jnp.maximum(k.ks1, k.ks2)
+    k_t = k.kn + ks
+    k_rot = k.kt + jnp.maximum(k.kb1, k.kb2)
+    f, m, stiff, load = _scatter(b.n, blist.idx[0], blist.idx[1], valid, f2, m2, g.arm1, g.arm2,
+                                 k_t, k_rot + ks * jnp.sum(g.arm1**2, -1),
+                                 k_rot + ks * jnp.sum(g.arm2**2, -1))
+    z = jnp.zeros((), f.dtype)
+    return ContactSums(f, m, stiff, load, jnp.sum(strain), z, z, z), blist.replace(state=state)
 
 
 def _plane_geometry(b, w):
@@ -129,7 +156,8 @@ def _wall_sums(res, geom, dt):
     k_t = res.stiffness_n + res.stiffness_s
     k_r = res.stiffness_s * jnp.sum(geom.arm2**2, -1)
     return ContactSums(jnp.sum(f, 1), jnp.sum(jnp.cross(geom.arm2, f), 1),
-                       jnp.stack([jnp.sum(k_t, 1), jnp.sum(k_r, 1)], -1), jnp.sum(res.strain),
+                       jnp.stack([jnp.sum(k_t, 1), jnp.sum(k_r, 1)], -1),
+                       jnp.sum(safe_norm(f), 1), jnp.sum(res.strain),
                        jnp.sum(res.slip), jnp.zeros_like(jnp.sum(res.slip)),
                        jnp.zeros_like(jnp.sum(res.slip)))
 
@@ -148,6 +176,12 @@ def evaluate_contacts(scene, system, dt):
             s, plist, _ = _pair_contacts(inter, params, plist, b, dt, scene.skin)
         sums = sums + s
         new_pairs.append(plist)
+    new_bonds = []
+    for inter, params, blist in zip(scene.bonds, system.bond_params, system.bonds):
+        with jax.named_scope(f"bond_{inter.law}"):
+            s, blist = _bond_contacts(inter, params, blist, b, dt)
+        sums = sums + s
+        new_bonds.append(blist)
     w = system.walls
     crossed = jnp.zeros((b.n,), bool)
     power = jnp.zeros((), dtype)
@@ -160,7 +194,8 @@ def evaluate_contacts(scene, system, dt):
         with jax.named_scope("cylinder_walls"):
             w, s, cyl_hist, p, cr = _cylinders(b, w, cyl_hist, dt, scene.skin)
         sums, power, crossed = sums + s, power + p, crossed | cr
-    system = system.replace(pairs=tuple(new_pairs), walls=w, plane_history=plane_hist,
+    system = system.replace(pairs=tuple(new_pairs), bonds=tuple(new_bonds), walls=w,
+                            plane_history=plane_hist,
                             cyl_history=cyl_hist)
     return system, sums, power, crossed
 

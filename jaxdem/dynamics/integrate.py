@@ -37,10 +37,13 @@ def local_damping(f, v, alpha):
     return -alpha[:, None] * jnp.abs(f) * jnp.sign(v)
 
 
-def advance_motion(b, dt, damping: bool):
-    """One leapfrog update from the stored resultants. Returns (bodies, v_mid, w_mid,
-    damping work dissipated, constraint power) where v_mid is the velocity at the integer
-    time (for energies) and the constraint power is that of the prescribed-dof reactions."""
+def advance_motion(b, dt, damping: bool, kick=None):
+    """One leapfrog update from the stored resultants: v += a * kick, x += v * dt, where
+    kick = (dt_prev + dt)/2 keeps the staggered scheme second order when dt varies (equal to
+    dt for a fixed step). Returns (bodies, v_mid, w_mid, damping work dissipated, constraint
+    power): v_mid is the velocity at the integer time (for energies), the constraint power
+    that of the prescribed-dof reactions."""
+    kick = dt if kick is None else kick
     f, m = b.force, b.moment
     if damping:
         with jax.named_scope("local_damping"):
@@ -49,15 +52,15 @@ def advance_motion(b, dt, damping: bool):
     else:
         fd = jnp.zeros_like(f)
         md = jnp.zeros_like(m)
-    v = b.velocity + (f + fd) / b.mass[:, None] * dt
-    w = b.omega + (m + md) / b.inertia[:, None] * dt
+    v = b.velocity + (f + fd) / b.mass[:, None] * kick
+    w = b.omega + (m + md) / b.inertia[:, None] * kick
     fix_t, fix_r = b.fixed[:, :3], b.fixed[:, 3:]
     v = jnp.where(fix_t, b.prescribed[:, :3], v)
     w = jnp.where(fix_r, b.prescribed[:, 3:], w)
     v_mid = 0.5 * (v + b.velocity)
     w_mid = 0.5 * (w + b.omega)
     free_t, free_r = ~fix_t, ~fix_r
-    dissipated = -dt * (jnp.sum(jnp.where(free_t, fd * v_mid, 0.0)) +
+    dissipated = -kick * (jnp.sum(jnp.where(free_t, fd * v_mid, 0.0)) +
                         jnp.sum(jnp.where(free_r, md * w_mid, 0.0)))
     # reaction that holds a prescribed dof: R = -F (it cancels the resultant)
     constraint_power = -(jnp.sum(jnp.where(fix_t, f * v_mid, 0.0)) +

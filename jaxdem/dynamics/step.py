@@ -49,8 +49,10 @@ def initialize(scene, system):
     ke = kinetic_energy(b, b.velocity, b.omega)
     e = system.energy.replace(kinetic=ke, strain=sums.strain, initial=ke + sums.strain,
                               exchanged=ke + sums.strain)
-    system = system.replace(bodies=b, strain=sums.strain, stiffness=sums.stiffness, energy=e)
-    return system.replace(dt=_next_dt(scene, system, b, sums.stiffness))
+    system = system.replace(bodies=b, strain=sums.strain, stiffness=sums.stiffness,
+                            load=sums.load, energy=e)
+    dt = _next_dt(scene, system, b, sums.stiffness)
+    return system.replace(dt=dt, dt_prev=dt)
 
 
 def refresh(scene, system):
@@ -63,28 +65,39 @@ def refresh(scene, system):
     jump = sums.strain - system.strain
     e = e.replace(initial=e.initial + jump, exchanged=e.exchanged + jnp.abs(jump),
                   strain=sums.strain)
-    system = system.replace(bodies=b, strain=sums.strain, stiffness=sums.stiffness, energy=e)
+    system = system.replace(bodies=b, strain=sums.strain, stiffness=sums.stiffness,
+                            load=sums.load, energy=e)
     return system.replace(dt=_next_dt(scene, system, b, sums.stiffness))
+
+
+def velocity_kick(scene, system):
+    """The span of the velocity update: dt for a fixed step, (dt_prev + dt)/2 for a varying
+    one (staggered leapfrog, second order)."""
+    if scene.timestep.mode == "fixed":
+        return system.dt
+    return 0.5 * (system.dt_prev + system.dt)
 
 
 def make_step(scene):
     def step(system):
         dt = system.dt
+        kick = velocity_kick(scene, system)
         b, v_mid, w_mid, damp_work, constraint_power = advance_motion(
-            system.bodies, dt, scene.local_damping)
+            system.bodies, dt, scene.local_damping, kick)
         ke = kinetic_energy(b, v_mid, w_mid)
         moved = system.replace(bodies=b, walls=move_walls(system.walls, dt))
         moved, sums, wall_power, crossed = evaluate_contacts(scene, moved, dt)
-        ext_power = jnp.sum((system.bodies.applied_force + b.mass[:, None] * system.gravity) * v_mid)
+        ext_power = (jnp.sum((system.bodies.applied_force + b.mass[:, None] * system.gravity) * v_mid)
+                     + jnp.sum(system.bodies.applied_moment * w_mid))
         b, _ = _resultants(moved, sums, b)
         e = system.energy
-        w_in = (wall_power + ext_power + constraint_power) * dt
+        w_in = (wall_power + ext_power + constraint_power) * kick
         e = e.replace(kinetic=ke, strain=system.strain, slip=e.slip + sums.slip,
                       damping=e.damping + damp_work + sums.damping, boundary=e.boundary + w_in,
                       moisture=e.moisture + sums.moisture,
                       exchanged=e.exchanged + jnp.abs(w_in) + jnp.abs(sums.moisture))
-        out = moved.replace(bodies=b, strain=sums.strain, stiffness=sums.stiffness,
-                            time=system.time + dt, step=system.step + 1, energy=e)
+        out = moved.replace(bodies=b, strain=sums.strain, stiffness=sums.stiffness, load=sums.load,
+                            time=system.time + dt, step=system.step + 1, energy=e, dt_prev=dt)
         return out.replace(dt=_next_dt(scene, out, b, sums.stiffness)), crossed
     return step
 
@@ -108,3 +121,19 @@ def stability_status(scene, system, crossed):
            jnp.where(code == CROSSED_WALL, jnp.argmax(crossed),
            jnp.where(code == ENERGY, jnp.argmax(ke_body), -1))))
     return code.astype(jnp.int32), body.astype(jnp.int32)
+
+
+def average_ratio(system):
+    """PFC's mechanical average ratio [PROP form, physics.md §6.1]: the mean unbalanced force
+    over the moving bodies divided by their mean contact + applied load. Bonded grids also
+    carry moments, so moments enter both sums as forces at the body's radius (|M|/R)."""
+    b = system.bodies
+    ft, fr = ~b.fixed[:, :3], ~b.fixed[:, 3:]
+    unbal = (jnp.linalg.norm(jnp.where(ft, b.force, 0.0), axis=-1)
+             + jnp.linalg.norm(jnp.where(fr, b.moment, 0.0), axis=-1) / b.radius)
+    scale = (system.load + jnp.linalg.norm(b.applied_force, axis=-1)
+             + jnp.linalg.norm(b.applied_moment, axis=-1) / b.radius)
+    moving = jnp.any(~b.fixed, -1)
+    num = jnp.sum(jnp.where(moving, unbal, 0.0))
+    den = jnp.sum(jnp.where(moving, scale, 0.0))
+    return jnp.where(den > 0, num / jnp.where(den > 0, den, 1.0), 0.0)

@@ -32,6 +32,13 @@ class PairList:
     history: PairHistory
 
 
+@pytree
+class BondList:
+    """idx (2, B) int32 bonded pairs (static list, no neighbor search); state per bond."""
+    idx: jax.Array
+    state: object
+
+
 def _lex_less(ai, aj, bi, bj):
     return (ai < bi) | ((ai == bi) & (aj < bj))
 

@@ -1,0 +1,13 @@
+"""Geogrid sets (memo §2.1, physics.md §3.6 and §4): parameters and the ball/bond generator."""
+from jaxdem.grid.config import (BEAM_BIAXIAL, BEAM_TRIAXIAL, KIND_NAMES, PB_BIAXIAL, GridSetConfig,
+                                load_grid_config)
+from jaxdem.grid.geometry import (BOND_BEAM, BOND_JOIN, BOND_JOIN_JOIN, BOND_KIND_NAMES,
+                                  BOND_NODE_C1, BOND_RIB, CORE, JOIN, MID, NODE, ROLE_NAMES, STRING,
+                                  TIP, GridSet, beam_string, eq6, eq6_coeffs, generate_grid_set,
+                                  join_geometry, pb_half_rib, solve_alpha)
+
+__all__ = ["GridSetConfig", "load_grid_config", "GridSet", "generate_grid_set", "solve_alpha",
+           "pb_half_rib", "join_geometry", "eq6", "eq6_coeffs", "beam_string",
+           "PB_BIAXIAL", "BEAM_BIAXIAL", "BEAM_TRIAXIAL", "KIND_NAMES",
+           "NODE", "CORE", "MID", "TIP", "JOIN", "STRING", "ROLE_NAMES",
+           "BOND_RIB", "BOND_NODE_C1", "BOND_JOIN", "BOND_JOIN_JOIN", "BOND_BEAM", "BOND_KIND_NAMES"]
