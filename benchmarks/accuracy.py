@@ -131,12 +131,23 @@ class Clock:
         return time.perf_counter() - t0, self.t_compile or self.t_setup
 
 
-def run_impact(scene, system, cf, gap0, r_sum, v0, chunk=4096, max_steps=400000, repeats=3):
+def run_impact(scene, system, cf, gap0, r_sum, v0, chunk=4096, max_steps=400000, repeats=3,
+               reuse=None):
     """Time loop until the spheres have separated. Returns a result dict; wall_s excludes
     compilation (see Clock) and is the best of `repeats` runs of the same loop (each
-    restarted from the state after the first step; the run is deterministic)."""
+    restarted from the state after the first step; the run is deterministic).
+
+    reuse: a dict kept by the caller across fixed-dt runs of one scene and precision; the
+    Simulation made on the first call is reused (its state swapped for the initial state
+    with the new dt), so later runs do not pay the per-instance neighbour-list compilation."""
     x_init = np.asarray(system.bodies.position, np.float64)
-    sim, t_setup = start(scene, system, _rec_impact, chunk)
+    if reuse is not None and "sim" in reuse:
+        sim, t_setup = reuse["sim"], 0.0
+        sim.systems = reuse["initial"].replace(dt=jnp.full_like(reuse["initial"].dt, system.dt))
+    else:
+        sim, t_setup = start(scene, system, _rec_impact, chunk)
+        if reuse is not None:
+            reuse.update(sim=sim, initial=sim.systems)
     clock = Clock(sim, t_setup)
     err, walls = None, []
     try:
@@ -229,9 +240,10 @@ def impact_sweep(log):
             res = run_impact(sc, s, cf, g0, 2 * r, v0)
             res.update(case="impact", precision=prec, mode="auto", param=safety)
             rows.append(res)
+        reuse = {}
         for dt in (2e-5, 1e-5, 5e-6, 2e-6, 1e-6, 3e-7, 1e-7, 3e-8):
             sc, s, _, g0 = impact_setup(prec, "fixed", dt=dt)
-            res = run_impact(sc, s, cf, g0, 2 * r, v0)
+            res = run_impact(sc, s, cf, g0, 2 * r, v0, reuse=reuse)
             res.update(case="impact", precision=prec, mode="fixed", param=dt, dt=dt)
             rows.append(res)
     for res in rows:

@@ -54,9 +54,9 @@ WINDOW = 100                     # first timed window (steps): the contact-rich 
 RELAX_PRESSURE = 1e5             # Pa: walls back off until the pressure is below this
 PAD = 5 * D_HI                   # domain padding around the tiled packing (m)
 TILES = {500: (1, 1, 1), 5000: (5, 2, 1), 50000: (5, 5, 4)}
-PLAN = {500: (1000, 3), 5000: (1000, 2), 50000: (200, 1)}   # N: (steps, jaxdem repeats)
+PLAN = {500: (1000, 3), 5000: (1000, 2), 50000: (200, 2)}   # N: (steps, jaxdem repeats)
 PLAN_QUICK = {500: (1000, 1), 5000: (500, 1)}
-LMP_REPEATS, LMP_REPEATS_QUICK = 3, 2
+LMP_REPEATS, LMP_REPEATS_QUICK = 5, 2
 SINGLE_THREAD_XLA = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
 
 

@@ -72,7 +72,8 @@ def _dashpot(geom, touching, kn, ks, mstar, damp):
 
 
 def hill_contact(geom, hist: PairHistory, r1, r2, e1, e2, nu1, nu2, m1, m2, params: HillParams,
-                 dt, wet: bool = False, dashpot: bool = False, near_gap=0.0) -> ContactResult:
+                 dt, wet: bool = False, dashpot: bool = False, near_gap=0.0,
+                 estimate: bool = True) -> ContactResult:
     """Force on piece 2 for every pair slot. `wet`/`dashpot` are static: a dry scene never
     traces the suction branch, an undamped one never the dashpot.
 
@@ -80,20 +81,23 @@ def hill_contact(geom, hist: PairHistory, r1, r2, e1, e2, nu1, nu2, m1, m2, para
     pair closer than `near_gap`, the tangent at max(delta, delta_impact, delta_moist) with
     delta_impact = (15 m* v_n^2 / (16 E* sqrt(R*)))^(2/5) the Hertz impact overlap at the
     current normal speed and delta_moist = (F_m / h_n)^(2/3) the wet equilibrium overlap.
-    A fresh contact, whose own tangent is still ~0, therefore cannot be overrun."""
+    A fresh contact, whose own tangent is still ~0, therefore cannot be overrun. With
+    `estimate` False (a fixed timestep) the plain tangents are returned and nothing extra
+    is computed."""
     delta = -geom.gap
     touching = geom.valid & (delta > 0)
     hn, ss = hertz_coefficients(r1, r2, e1, e2, nu1, nu2)
-    f_surface = hn * safe_pow(jnp.where(touching, delta, 0.0), 1.5)
-    sqrt_d = safe_sqrt(jnp.where(touching, delta, 0.0))
+    d_pos = jnp.where(touching, delta, 0.0)
+    sqrt_d = safe_sqrt(d_pos)
+    f_surface = hn * d_pos * sqrt_d          # delta^1.5 without a pow
     kn = 1.5 * hn * sqrt_d
     ks = ss * sqrt_d
     n = geom.normal
     vn = jnp.sum(geom.rel_velocity * n, -1)
     mstar = m1 * m2 / (m1 + m2)
     near = geom.valid & (geom.gap < near_gap)
-    # 15 m* v^2 / (16 E* sqrt R*) = 1.25 m* v^2 / h_n
-    d_est = jnp.maximum(jnp.where(touching, delta, 0.0), safe_pow(1.25 * mstar * vn**2 / hn, 0.4))
+    if estimate:   # 15 m* v^2 / (16 E* sqrt R*) = 1.25 m* v^2 / h_n
+        d_est = jnp.maximum(d_pos, safe_pow(1.25 * mstar * vn**2 / hn, 0.4))
 
     moisture = hist.moisture
     f_moist = jnp.zeros_like(delta)
@@ -104,16 +108,20 @@ def hill_contact(geom, hist: PairHistory, r1, r2, e1, e2, nu1, nu2, m1, m2, para
             moisture, f_moist, bridged = _suction(geom, moisture, r1, r2, params)
         active = touching | bridged
         moisture_power = -f_moist * vn      # attraction does positive work while closing
-        d_est = jnp.maximum(d_est, safe_pow(f_moist / hn, 2.0 / 3.0))   # its equilibrium overlap
+        if estimate:                        # its equilibrium overlap
+            d_est = jnp.maximum(d_est, safe_pow(f_moist / hn, 2.0 / 3.0))
 
-    sqrt_est = safe_sqrt(jnp.where(near, d_est, 0.0))
-    kn_dt, ks_dt = 1.5 * hn * sqrt_est, ss * sqrt_est
+    if estimate:
+        sqrt_est = safe_sqrt(jnp.where(near, d_est, 0.0))
+        kn_dt, ks_dt = 1.5 * hn * sqrt_est, ss * sqrt_est
+    else:
+        kn_dt, ks_dt = kn, ks
     fs_old = jnp.where(touching[:, None], hist.shear, 0.0)
     fs, slip = shear_update(fs_old, geom, ks, params.fric * f_surface, dt)
     fs = jnp.where(touching[:, None], fs, 0.0)
     slip = jnp.where(touching, slip, 0.0)
     fn = f_surface - f_moist
-    strain = 0.4 * hn * safe_pow(jnp.where(touching, delta, 0.0), 2.5) + shear_energy(fs, ks)
+    strain = 0.4 * hn * d_pos * d_pos * sqrt_d + shear_energy(fs, ks)
 
     damping = jnp.zeros_like(delta)
     force = fn[:, None] * n + fs

@@ -51,14 +51,15 @@ def pair_geometry(plist: PairList, b):
     return g, ic, jc, valid
 
 
-def _pair_contacts(inter, params, plist: PairList, b, dt, near_gap):
+def _pair_contacts(inter, params, plist: PairList, b, dt, near_gap, estimate=True):
     n = b.n
     i, j = plist.idx[0], plist.idx[1]
     g, ic, jc, valid = pair_geometry(plist, b)
     if inter.law == "hill":
         res = hill_contact(g, plist.history, b.radius[ic], b.radius[jc], b.young[ic], b.young[jc],
                            b.poisson[ic], b.poisson[jc], b.mass[ic], b.mass[jc], params, dt,
-                           wet=inter.wet, dashpot=inter.dashpot, near_gap=near_gap)
+                           wet=inter.wet, dashpot=inter.dashpot, near_gap=near_gap,
+                           estimate=estimate)
     else:
         res = linear_contact(g, plist.history, b.radius[ic], b.radius[jc], params, dt,
                              near_gap=near_gap)
@@ -173,7 +174,8 @@ def evaluate_contacts(scene, system, dt):
     new_pairs = []
     for inter, params, plist in zip(scene.interactions, system.params, system.pairs):
         with jax.named_scope(f"pair_{inter.law}"):
-            s, plist, _ = _pair_contacts(inter, params, plist, b, dt, scene.skin)
+            s, plist, _ = _pair_contacts(inter, params, plist, b, dt, scene.skin,
+                                         scene.timestep.mode == "auto")
         sums = sums + s
         new_pairs.append(plist)
     new_bonds = []

@@ -70,18 +70,19 @@ class GridSetConfig:
                                     f"({KIND_NAMES[self.kind]}); Table 1 gives no default")
             return v
 
-        def flt(name, check, *args, **kw):
+        def flt(name, check, *args, why=None, **kw):
             v = getattr(self, name)
             if v is not None:
-                put(name, float(check(name, v, *args, **kw)))
+                put(name, float(_why(why, check, name, v, *args, **kw)))
 
-        put("kind", V.check_choice("kind", self.kind, tuple(KIND_NAMES)))
-        put("tips", V.check_choice("tips", self.tips, (0, 1)))
-        put("lat_extent", V.check_choice("lat_extent", self.lat_extent, (0, 1)))
+        put("kind", int(V.check_choice("kind", self.kind, tuple(KIND_NAMES))))
+        put("tips", int(V.check_choice("tips", self.tips, (0, 1))))
+        put("lat_extent", int(V.check_choice("lat_extent", self.lat_extent, (0, 1))))
         put("n_g", V.check_int("n_g", self.n_g, lo=1))
         put("n_x", V.check_int("n_x", self.n_x, lo=1))
         put("n_y", V.check_int("n_y", self.n_y, lo=1))
-        put("n_c", V.check_int("n_c", self.n_c, lo=2))   # n_c = 1: Eq. (1) would fix l_r, and Eq. (4) needs D_m^(0)
+        # n_c = 1: Eq. (1) would fix l_r, and Eq. (4) needs D_m^(n_c-1)
+        put("n_c", _why("Eqs. (1)-(4) need two or more core balls", V.check_int, "n_c", self.n_c, lo=2))
         c = V.check_shape("c", V.check_finite("c", self.c), (3,))
         put("c", tuple(float(x) for x in c))
 
@@ -101,25 +102,27 @@ class GridSetConfig:
         flt("poisson", V.check_poisson)
         flt("s_z", V.check_nonnegative)
         # mid-rib values bounded by the node values (Table 1); unbounded above if the node value is absent
-        flt("pb_rad_mid", V.check_range, 0.0, self.pb_rad_node, True, False)
-        flt("b_m", V.check_range, 0.0, self.b_n, True, False)
-        flt("h_m", V.check_range, 0.0, self.h_n, True, False)
+        flt("pb_rad_mid", V.check_range, 0.0, self.pb_rad_node, True, False, why="0 < R̄_m <= pb_rad_node")
+        flt("b_m", V.check_range, 0.0, self.b_n, True, False, why="0 < b_m <= b_n")
+        flt("h_m", V.check_range, 0.0, self.h_n, True, False, why="0 < h_m <= h_n")
 
         D_n = need("D_n")
         l_r = need("l_r")
         need("density")
         if self.n_g > 1:
             # neighbouring grids would interpenetrate below one node diameter
-            V.check_range("s_z", self.s_z, lo=D_n)
+            _why(f"n_g = {self.n_g} grids need s_z >= D_n", V.check_range, "s_z", self.s_z, lo=D_n)
         if self.kind == PB_BIAXIAL:
             need("pb_rad_node")
             need("pb_rad_mid")
             # Eq. (2) has a root α > 0 only if the half rib is longer than node + first core ball
-            V.check_range("l_r", l_r, lo=D_n * (1.0 + 2.0 * self.kappa_r), lo_open=True)
+            _why("l_r > D_n (1 + 2 kappa_r), Eq. (2)", V.check_range, "l_r", l_r,
+                 lo=D_n * (1.0 + 2.0 * self.kappa_r), lo_open=True)
         else:
             for name in ("D_m", "b_n", "h_n", "b_m", "h_m"):
                 need(name)
-            V.check_range("l_r", l_r, lo=D_n, lo_open=True)   # mid rib must lie outside the node ball
+            # the mid-rib ball must lie outside the node ball
+            _why("l_r > D_n", V.check_range, "l_r", l_r, lo=D_n, lo_open=True)
 
     @classmethod
     def from_dict(cls, d):
@@ -132,6 +135,16 @@ class GridSetConfig:
 
     def replace(self, **kw):
         return dataclasses.replace(self, **kw)
+
+
+def _why(reason, check, *args, **kw):
+    """Run a validation check and append the physical reason to its message."""
+    try:
+        return check(*args, **kw)
+    except V.ConfigError as exc:
+        if reason is None:
+            raise
+        raise V.ConfigError(f"{exc} ({reason})") from None
 
 
 def load_grid_config(path, variant=None) -> GridSetConfig:
