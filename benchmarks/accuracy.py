@@ -143,7 +143,12 @@ def run_impact(scene, system, cf, gap0, r_sum, v0, chunk=4096, max_steps=400000,
     x_init = np.asarray(system.bodies.position, np.float64)
     if reuse is not None and "sim" in reuse:
         sim, t_setup = reuse["sim"], 0.0
-        sim.systems = reuse["initial"].replace(dt=jnp.full_like(reuse["initial"].dt, system.dt))
+        init = reuse["initial"]
+        dt_new = jnp.full_like(init.dt, system.dt)
+        init = init.replace(dt=dt_new)
+        if hasattr(init, "dt_prev"):          # engines with a staggered variable-step kick
+            init = init.replace(dt_prev=dt_new)
+        sim.systems = init
     else:
         sim, t_setup = start(scene, system, _rec_impact, chunk)
         if reuse is not None:
@@ -441,7 +446,11 @@ def _g(x, f="{:.3g}"):
 def write_markdown(path, meta, cf, impact_ref, impact_rows, comp_info, comp_ref, comp_rows,
                    diag):
     L = ["# Accuracy against run time", "",
-         f"Machine: {meta['machine']}; jax {meta['jax']}; total script time {meta['total_s']:.0f} s. "
+         f"Machine: {meta['machine']}; jax {meta['jax']}; git {meta['git_head']}"
+         + (f" with uncommitted engine changes in {', '.join(meta['engine_files_modified'])}"
+            if meta["engine_files_modified"] else "")
+         + f"; 1-min load average before / after {meta['load_before']} / {meta['load_after']} "
+         f"(other jobs shared the 2 cores when above ~1); total script time {meta['total_s']:.0f} s. "
          "Run time = wall clock of the time loop only (compilation excluded, listed separately "
          "in the JSON). Command: `PYTHONPATH=. .venv/bin/python benchmarks/accuracy.py`.", "",
          "## (a) Head-on Hertz impact, two spheres R = 5 mm, E = 29 GPa, nu = 0.15, "
@@ -496,14 +505,26 @@ def write_markdown(path, meta, cf, impact_ref, impact_rows, comp_info, comp_ref,
                  f"{r['dt_max']:.3g} | {r['stress_Pa']:.5g} | {_g(r.get('err_stress_ref'), '{:.2e}')} | "
                  f"{_g(r.get('err_pos_rms'), '{:.2e}')} | {_g(r.get('err_pos_max'), '{:.2e}')} | "
                  f"{r['energy_balance_rel']:.1e} | {r['wall_s']:.2f} |")
-    L += ["", "### Variable-step kick (1-D model of the impact, pure numpy)", "",
-          "The auto timestep changes every step, but `advance_motion` (jaxdem/dynamics/integrate.py) "
-          "kicks with the new step, v += F/m dt_n, where the staggered leapfrog needs "
-          "(dt_{n-1} + dt_n)/2. The same impact, same dt rule, integrated both ways "
-          "(|1 - e|, e = coefficient of restitution, exact 1):", "",
-          "| safety | engine kick | staggered kick |", "|---|---|---|"]
+    eng = {r["param"]: r.get("err_restitution") for r in impact_rows
+           if r["mode"] == "auto" and r["precision"] == "float64"}
+    fixed = {r["param"]: r.get("err_restitution") for r in impact_rows
+             if r["mode"] == "fixed" and r["precision"] == "float64"}
+    L += ["", "### Energy error of the auto timestep: variable-step kick", "",
+          "With a step that changes every step the staggered leapfrog is second order only if "
+          "the velocity kick spans (dt_{n-1} + dt_n)/2; kicking with dt_n is first order. "
+          "The table sets the engine's measured |de| (float64, auto) beside a pure-numpy 1-D "
+          "model of the same impact with the same dt rule, integrated both ways:", "",
+          "| safety | engine (measured) | 1-D model, kick dt_n | 1-D model, kick (dt_{n-1}+dt_n)/2 |",
+          "|---|---|---|---|"]
     for d in diag:
-        L.append(f"| {d['safety']} | {d['engine_kick']:.2e} | {d['staggered_kick']:.2e} |")
+        L.append(f"| {d['safety']} | {_g(eng.get(d['safety']), '{:.2e}')} | {d['engine_kick']:.2e} | "
+                 f"{d['staggered_kick']:.2e} |")
+    if eng.get(0.05) and eng.get(0.025):
+        ratio = eng[0.05] / max(eng[0.025], 1e-300)
+        L += ["", f"Measured |de| falls by {ratio:.1f}x from safety 0.05 to 0.025 "
+              f"({'about 2x: first order, the dt_n kick' if ratio < 3 else 'about 4x or more: second order, the staggered kick'}). "
+              f"For comparison the fixed step dt = 1e-6 s (like safety 0.1) gives |de| "
+              f"{_g(fixed.get(1e-6), '{:.1e}')}."]
     L += ["", "Plot: `accuracy.png` (error against run time, log-log)."]
     with open(path, "w") as fh:
         fh.write("\n".join(L) + "\n")
@@ -559,6 +580,26 @@ def write_plot(path, impact_rows, comp_rows):
     plt.close(fig)
 
 
+def run_meta(t_start, load_before):
+    """Machine, jax, git revision and the engine files that differ from it (the engine is
+    edited while benchmarks run: results belong to the tree as it was)."""
+    import platform
+    import subprocess
+
+    def git(*a):
+        try:
+            return subprocess.run(["git", *a], cwd=ROOT, capture_output=True, text=True,
+                                  timeout=20).stdout.strip()
+        except Exception:
+            return ""
+    dirty = [ln[3:] for ln in git("status", "--porcelain", "--", "jaxdem").splitlines()]
+    return dict(machine=f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPU cores, "
+                        f"{jax.devices()[0].platform}",
+                jax=jax.__version__, git_head=git("rev-parse", "--short", "HEAD"),
+                engine_files_modified=dirty, total_s=time.perf_counter() - t_start,
+                load_before=load_before, load_after="%.1f" % os.getloadavg()[0])
+
+
 def _clean(o):
     if isinstance(o, dict):
         return {k: _clean(v) for k, v in o.items()}
@@ -586,6 +627,7 @@ def main(argv=None):
         enable_cache()
     os.makedirs(args.out, exist_ok=True)
     t_start = time.perf_counter()
+    load_before = "%.1f" % os.getloadavg()[0]
     log = lambda m: print(m, flush=True)          # noqa: E731
     cf, iref, irows = impact_sweep(log)
     cinfo, cref, crows = compress_sweep(log, args.grains, args.t_final,
@@ -594,10 +636,7 @@ def main(argv=None):
     for d in diag:
         log(f"1-D variable-step model, safety {d['safety']}: |1-e| engine kick "
             f"{d['engine_kick']:.2e}, staggered kick {d['staggered_kick']:.2e}")
-    import platform
-    meta = dict(machine=f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPU cores, "
-                        f"{jax.devices()[0].platform}",
-                jax=jax.__version__, total_s=time.perf_counter() - t_start)
+    meta = run_meta(t_start, load_before)
     data = dict(meta=meta, impact=dict(closed_form=cf, reference=iref, runs=irows),
                 compression=dict(setup=cinfo, reference=cref, runs=crows),
                 variable_step_kick_1d=diag)

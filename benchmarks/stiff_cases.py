@@ -24,7 +24,6 @@ import argparse
 import dataclasses
 import json
 import os
-import platform
 import sys
 import time
 
@@ -305,9 +304,9 @@ def run_all(log, quick=False):
         add(packing_case(f"packing {n}, E alternating 29e9 / {e2:.2g}", "i", d60, young=young))
     # (ii) radius ratio 10 ---------------------------------------------------------------
     add(impact_case("impact R 1 mm vs 10 mm", "ii", r1=1e-3, r2=10e-3))
-    d_mix = np.concatenate([np.full(6, 20e-3), np.full(120, 2e-3)])
-    add(packing_case("packing 6 x R 10 mm + 120 x R 1 mm", "ii", d_mix, cloud_porosity=0.75,
-                     target_porosity=0.55, skin=0.5e-3, relax_steps=2000))
+    d_mix = np.concatenate([np.full(6, 20e-3), np.full(100, 2e-3)])
+    add(packing_case("packing 6 x R 10 mm + 100 x R 1 mm", "ii", d_mix, cloud_porosity=0.75,
+                     target_porosity=0.58, skin=0.5e-3, wall_speed=0.5, relax_steps=1500))
     # (iii) wet, suction 1 MPa ------------------------------------------------------------
     add(wet_pair_case("wet pair R 5 mm, psi 1 MPa", "iii"))
     add(wet_pair_case("wet pair R 7.5 / 5 mm, psi 1 MPa", "iii", r1=7.5e-3, r2=5e-3))
@@ -355,8 +354,11 @@ def _fmt(r):
 
 def write_markdown(path, rows, meta):
     L = ["# Stiff and extreme cases with the automatic timestep", "",
-         f"Machine: {meta['machine']}; jax {meta['jax']}; load average before/after "
-         f"{meta['load_before']} / {meta['load_after']}; total script time {meta['total_s']:.0f} s. "
+         f"Machine: {meta['machine']}; jax {meta['jax']}; git {meta['git_head']}"
+         + (f" with uncommitted engine changes in {', '.join(meta['engine_files_modified'])}"
+            if meta["engine_files_modified"] else "")
+         + f"; 1-min load average before / after {meta['load_before']} / {meta['load_after']} "
+         f"(other jobs shared the 2 cores when above ~1); total script time {meta['total_s']:.0f} s. "
          f"Auto timestep, safety {SAFETY}, kinematic 0.02, dt_max 1e-4 s. Command: "
          "`PYTHONPATH=. .venv/bin/python benchmarks/stiff_cases.py`.", "",
          "Stable = no InstabilityError. Balance = |energy balance| / energy available "
@@ -446,10 +448,7 @@ def main(argv=None):
     load_before = "%.1f" % os.getloadavg()[0]
     log = lambda m: print(m, flush=True)          # noqa: E731
     rows = run_all(log)
-    meta = dict(machine=f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPU cores, "
-                        f"{jax.devices()[0].platform}", jax=jax.__version__,
-                total_s=time.perf_counter() - t_start, load_before=load_before,
-                load_after="%.1f" % os.getloadavg()[0])
+    meta = A.run_meta(t_start, load_before)
     with open(os.path.join(args.out, "stiff_cases.json"), "w") as fh:
         json.dump(A._clean(dict(meta=meta, cases=rows)), fh, indent=1)
     write_markdown(os.path.join(args.out, "stiff_cases.md"), rows, meta)

@@ -374,12 +374,29 @@ def versions():
     return v
 
 
+def git_state():
+    """Engine revision the numbers belong to (the tree changes while others work)."""
+    def git(*a):
+        try:
+            return subprocess.run(["git", *a], cwd=ROOT, capture_output=True, text=True,
+                                  timeout=20).stdout.strip()
+        except Exception:
+            return "?"
+    return dict(commit=git("rev-parse", "--short", "HEAD"),
+                dirty_engine=git("status", "--porcelain", "--", "jaxdem").splitlines())
+
+
 def write_markdown(path, results, meta):
     jx = [r for r in results if r["code"] == "jaxdem"]
     lm = {(r["n"], r["cores"]): r for r in results if r["code"] == "lammps"}
     L = []
     L.append("# jaxdem vs LAMMPS throughput (dense Hertz-Mindlin packing, CPU)\n")
-    L.append(f"Generated {meta['date']} by `{meta['command']}` ({meta['total_s']:.0f} s).\n")
+    g = meta["git"]
+    L.append(f"Generated {meta['date']} by `{meta['command']}` ({meta['total_s']:.0f} s), engine at "
+             f"commit {g['commit']}" + (f" with uncommitted changes {g['dirty_engine']}"
+                                        if g["dirty_engine"] else "") + ".\n")
+    if meta.get("git_end"):
+        L.append(f"**Warning: the engine changed during the run** (now {meta['git_end']}).\n")
     L.append("## Machine\n")
     L.append("| | |\n|---|---|")
     for k, v in meta["machine"].items():
@@ -496,6 +513,7 @@ def main():
         return jax_worker(int(n), prec, int(steps), int(rep), int(warm), out)
 
     t_all = time.time()
+    git0 = git_state()
     os.makedirs(WORK, exist_ok=True)
     os.makedirs(RESULTS, exist_ok=True)
     if not os.path.exists(PACKING):
@@ -571,7 +589,10 @@ def main():
     meta = dict(date=datetime.datetime.now().isoformat(timespec="seconds"),
                 command="python benchmarks/throughput.py" + (" --quick" if a.quick else ""),
                 machine=machine(), versions=versions(), lammps_version=lmp_ver, sizes=sizes,
-                notes=notes, total_s=time.time() - t_all)
+                notes=notes, total_s=time.time() - t_all, git=git0)
+    if git_state() != git0:
+        print(f"WARNING: the engine changed during the run ({git0} -> {git_state()})")
+        meta["git_end"] = git_state()
     with open(os.path.join(RESULTS, "throughput.json"), "w") as fh:
         json.dump(dict(meta=meta, results=results), fh, indent=1)
     write_markdown(os.path.join(RESULTS, "throughput.md"), results, meta)

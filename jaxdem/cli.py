@@ -1,4 +1,4 @@
-"""Command line: `jaxdem compress [CONFIG] [--out DIR]`."""
+"""Command line: `jaxdem compress [CONFIG] [--out DIR]`, `jaxdem grid-test CONFIG --test srt|asm|mat --out DIR`."""
 from __future__ import annotations
 
 import argparse
@@ -35,6 +35,22 @@ def cmd_compress(args):
     return 0
 
 
+def cmd_grid_test(args):
+    from jaxdem.procedures.grid_tests import run_grid_test
+    over = {}
+    if args.beam_length:
+        over["beam_length"] = args.beam_length
+    if args.precision:
+        over["precision"] = args.precision
+    out = run_grid_test(args.config, args.test, args.out, **over)
+    keys = [k for k in out if k.endswith(("_N", "_m", "_Pa", "_deg", "_Nm", "_N_per_m", "_J", "_s"))
+            and not isinstance(out[k], list)]
+    for k in keys:
+        print(f"  {k:28s} {out[k]:.6g}")
+    print(f"  wrote {os.path.join(args.out, 'summary.json')} and {', '.join(out['figures'])}")
+    return 0
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(prog="jaxdem", description=__doc__)
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -42,6 +58,14 @@ def main(argv=None):
     c.add_argument("config", nargs="?", default=None, help="TOML file (default: built-in)")
     c.add_argument("--out", default="runs/compress", help="output folder")
     c.set_defaults(fn=cmd_compress)
+    g = sub.add_parser("grid-test", help="grid calibration test (SRT, ASM, MAT) from a grid TOML")
+    g.add_argument("config", help="grid TOML, e.g. configs/grids/ss20_pb.toml")
+    g.add_argument("--test", required=True, choices=("srt", "asm", "mat"))
+    g.add_argument("--out", default="runs/grid-test", help="output folder")
+    g.add_argument("--beam-length", choices=("centre", "radii"), default=None,
+                   help="beam length: centre distance (default) or R1 + R2 [PROP]")
+    g.add_argument("--precision", choices=("float32", "float64"), default=None)
+    g.set_defaults(fn=cmd_grid_test)
     args = p.parse_args(argv)
     from jaxdem.validation import ConfigError
     try:

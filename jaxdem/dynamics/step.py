@@ -67,7 +67,8 @@ def refresh(scene, system):
                   strain=sums.strain)
     system = system.replace(bodies=b, strain=sums.strain, stiffness=sums.stiffness,
                             load=sums.load, energy=e)
-    return system.replace(dt=_next_dt(scene, system, b, sums.stiffness))
+    dt = _next_dt(scene, system, b, sums.stiffness)
+    return system.replace(dt=dt, dt_prev=dt)     # the forces changed: restart the stagger
 
 
 def velocity_kick(scene, system):

@@ -1,0 +1,348 @@
+"""Grid calibration tests (memo §2.2-2.4, physics.md §8): SRT, ASM and MAT on the grid alone.
+
+Each builds a grid-only scene: the grid's bonds (parallel bond or beam) are the only
+interaction, so no grain, wall or unbonded-contact kernel is traced. The grid parameters
+that a calibration changes (E*, kappa*, bond radii; E, nu, b, h) are traced leaves of the
+system's bond parameters.
+
+* SRT: {3,1} cross elements with tips kept. The junctions at both ends of the two ribs
+  along x are clamped (node, join balls and the half ribs that are not under test): the left
+  clamp is fixed, the right one moves at a constant velocity along +x. Force = minus the sum
+  of the x out-of-balance forces on the moving balls; strain = displacement / (2 l_r).
+* ASM: the boundary of the grid is clamped; the ball nearest radius r on each half rib of the
+  central junction carries a force F normal to its rib (in-plane, counter-clockwise), kept in
+  its initial global direction. Run to static equilibrium; theta = atan(dy / r) from the ball
+  on the +x rib; k_t = M / theta with M = n_ribs r F.
+* MAT: left edge fixed, right edge moved along +x; k = F / delta, E' = k L / (D_n W) with L
+  the distance between the clamps and W the clamped width plus half an aperture on each side.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import time
+import tomllib
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxdem import validation as V
+from jaxdem.bodies import GRID, make_spheres
+from jaxdem.contacts.bonds import BeamParams, ParallelBondParams
+from jaxdem.dynamics.step import average_ratio
+from jaxdem.grid import (CORE, JOIN, MID, NODE, PB_BIAXIAL, STRING, TIP, GridSet,
+                         generate_grid_set, load_grid_config)
+from jaxdem.scene import BondInteraction, Scene, TimestepPolicy, make_system
+from jaxdem.simulate import Simulation
+
+RIB_ROLES = (CORE, MID, TIP, STRING)
+TESTS = ("srt", "asm", "mat")
+
+
+@dataclasses.dataclass(frozen=True)
+class GridTestConfig:
+    """Loading of the calibration tests (SI). Defaults: memo values where it gives them.
+
+    velocity: clamp speed for SRT/MAT (m/s) [PROP: quasi-static, checked by halving it];
+    max_strain: SRT/MAT extension reached (the memo reads the force at 1 %);
+    asm_force: F per loaded rib (N); asm_radius: target radius of the loaded balls (m);
+    equilibrium: average-ratio limit for ASM; beam_length: 'centre' (centre distance) or
+    'radii' (R1 + R2) [PROP, physics.md §4]; samples: points on the recorded curve.
+    """
+    velocity: float = 0.05
+    max_strain: float = 0.012
+    asm_force: float = 5.9
+    asm_radius: float = 0.0127
+    equilibrium: float = 1e-5
+    max_steps: int = 2_000_000
+    beam_length: str = "centre"
+    samples: int = 48
+    precision: str = "float64"
+
+    def __post_init__(self):
+        V.check_positive("velocity", self.velocity)
+        V.check_range("max_strain", self.max_strain, 0.0, 0.2, lo_open=True)
+        V.check_positive("asm_force", self.asm_force)
+        V.check_positive("asm_radius", self.asm_radius)
+        V.check_range("equilibrium", self.equilibrium, 0.0, 1.0, True, True)
+        V.check_int("max_steps", self.max_steps, lo=1)
+        V.check_choice("beam_length", self.beam_length, ("centre", "radii"))
+        V.check_int("samples", self.samples, lo=4)
+        V.check_choice("precision", self.precision, ("float32", "float64"))
+
+
+def load_test_setup(path, test):
+    """(GridSetConfig, GridTestConfig) for `test` from a grid TOML: the variant named like
+    the test when the file has one, and the [tests.<test>] table (or [tests]) for loading."""
+    V.check_choice("test", test, TESTS)
+    with open(path, "rb") as fh:
+        raw = tomllib.load(fh)
+    variant = test if test in raw.get("variants", {}) else None
+    grid_cfg = load_grid_config(path, variant)
+    tests = raw.get("tests", {})
+    common = {k: v for k, v in tests.items() if not isinstance(v, dict)}
+    common.update(tests.get(test, {}))
+    names = {f.name for f in dataclasses.fields(GridTestConfig)}
+    bad = set(common) - names
+    if bad:
+        raise V.ConfigError(f"[tests] in {path}: unknown fields {sorted(bad)}; valid: {sorted(names)}")
+    return grid_cfg, GridTestConfig(**common)
+
+
+# -- scene --------------------------------------------------------------------------------
+
+def bond_params(grid: GridSet, length_mode="centre", dtype=jnp.float64):
+    """Traced bond parameters of a grid (ParallelBondParams or BeamParams)."""
+    cfg = grid.config
+    a = lambda v: jnp.asarray(v, dtype)
+    if cfg.kind == PB_BIAXIAL:
+        return "pbond", ParallelBondParams(a(cfg.emod), a(cfg.krat), a(grid.pb_radius))
+    i, j = grid.bonds[:, 0], grid.bonds[:, 1]
+    if length_mode == "centre":
+        length = np.linalg.norm(grid.position[j] - grid.position[i], axis=1)
+    else:
+        length = grid.radius[i] + grid.radius[j]
+    return "beam", BeamParams(a(cfg.young), a(cfg.poisson), a(grid.beam_b), a(grid.beam_h), a(length))
+
+
+def grid_system(grid: GridSet, fixed, prescribed, applied_force=None, length_mode="centre",
+                dtype=jnp.float64, margin=0.05):
+    cfg = grid.config
+    bodies = make_spheres(grid.position, grid.radius, density=cfg.density, group=GRID,
+                          damping=cfg.damp, fixed=fixed, prescribed=prescribed,
+                          velocity=np.asarray(prescribed)[:, :3], applied_force=applied_force,
+                          dtype=dtype)
+    law, params = bond_params(grid, length_mode, dtype)
+    lo, hi = grid.bounds()
+    scene = Scene((), tuple(lo - margin), tuple(hi + margin), skin=0.5 * cfg.D_n,
+                  timestep=TimestepPolicy("auto", dt_max=1e-4), local_damping=cfg.damp > 0,
+                  bonds=(BondInteraction("grid", law),))
+    system = make_system(scene, bodies, bonds=(grid.bonds.T,), bond_params=(params,))
+    return scene, system
+
+
+# -- clamps -------------------------------------------------------------------------------
+
+def _nodes(grid):
+    return np.nonzero(grid.role == NODE)[0]
+
+
+def junction_clamp(grid: GridSet, node: int, free_towards=()):
+    """Balls of the cross element of `node`, except the rib balls of its half ribs pointing
+    at the nodes in `free_towards` (those ribs are under test)."""
+    x = grid.position
+    mine = grid.node_of == node
+    for other in free_towards:
+        axis = x[other] - x[node]
+        axis /= np.linalg.norm(axis)
+        rel = x - x[node]
+        along = rel @ axis
+        perp = np.linalg.norm(rel - along[:, None] * axis, axis=1)
+        on_rib = np.isin(grid.role, RIB_ROLES) & (along > 0) & (perp < 0.5 * grid.config.D_n)
+        mine &= ~on_rib
+    return mine
+
+
+def edge_clamp(grid: GridSet, side: str):
+    """Balls on or beyond one edge line of the node lattice (boundary ribs, outer tips),
+    plus the node and join balls of the nodes on that edge."""
+    x = grid.position
+    nodes = _nodes(grid)
+    tol = 0.5 * grid.config.D_n
+    ax = 0 if side in ("left", "right") else 1
+    lo, hi = x[nodes, ax].min(), x[nodes, ax].max()
+    if side in ("left", "bottom"):
+        beyond = x[:, ax] <= lo + tol
+        edge_nodes = nodes[x[nodes, ax] <= lo + tol]
+    else:
+        beyond = x[:, ax] >= hi - tol
+        edge_nodes = nodes[x[nodes, ax] >= hi - tol]
+    junction = np.isin(grid.node_of, edge_nodes) & np.isin(grid.role, (NODE, JOIN))
+    return beyond | junction
+
+
+def _moving(mask, v):
+    n = mask.shape[0]
+    fixed = np.zeros((n, 6), bool)
+    fixed[mask] = True
+    presc = np.zeros((n, 6))
+    presc[mask, 0] = v
+    return fixed, presc
+
+
+# -- the tests ----------------------------------------------------------------------------
+
+def _tension_run(grid, tcfg, fixed_mask, moving_mask, gauge, dtype):
+    """Pull `moving_mask` along +x at tcfg.velocity (fixed_mask held); return the curve."""
+    fixed, presc = _moving(moving_mask, tcfg.velocity)
+    fixed[fixed_mask] = True
+    scene, system = grid_system(grid, fixed, presc, length_mode=tcfg.beam_length, dtype=dtype)
+    sim = Simulation(scene, system, chunk=512)
+    x0 = np.asarray(grid.position)[moving_mask, 0].mean()
+    strains, forces = [0.0], [0.0]
+    t_end = tcfg.max_strain * gauge / tcfg.velocity
+    dt_sample = t_end / tcfg.samples
+    steps = 0
+    while float(sim.system.time) < t_end:
+        t_next = min(float(sim.system.time) + dt_sample, t_end)
+        while float(sim.system.time) < t_next - 1e-15:
+            k = max(1, int(np.ceil((t_next - float(sim.system.time)) / float(sim.system.dt))))
+            sim.run(min(k, 4096))
+            steps += min(k, 4096)
+            if steps > tcfg.max_steps:
+                raise V.ConfigError(f"test did not reach its strain within max_steps={tcfg.max_steps}")
+        s = sim.system
+        x = np.asarray(s.bodies.position)[moving_mask, 0].mean()
+        f = -float(np.sum(np.asarray(s.bodies.force)[moving_mask, 0]))
+        strains.append((x - x0) / gauge)
+        forces.append(f)
+    return np.array(strains), np.array(forces), sim
+
+
+def _at_one_percent(strain, force):
+    return float(np.interp(0.01, strain, force))
+
+
+def _linear_stiffness(strain, force, gauge, lo=0.002, hi=0.01):
+    sel = (strain >= lo) & (strain <= hi)
+    k = np.polyfit(strain[sel] * gauge, force[sel], 1)[0]
+    return float(k)
+
+
+def srt(grid: GridSet, tcfg: GridTestConfig, dtype=jnp.float64):
+    cfg = grid.config
+    if cfg.n_x != 3 or cfg.n_y != 1 or cfg.n_g != 1:
+        raise V.ConfigError("SRT needs a single {3,1} grid (n_x = 3, n_y = 1, n_g = 1); got "
+                            f"{{{cfg.n_x},{cfg.n_y}}} x {cfg.n_g}")
+    a, mid, b = grid.node_index(0, 0), grid.node_index(1, 0), grid.node_index(2, 0)
+    gauge = float(np.linalg.norm(grid.position[b] - grid.position[a]))
+    strain, force, sim = _tension_run(grid, tcfg, junction_clamp(grid, a, (mid,)),
+                                      junction_clamp(grid, b, (mid,)), gauge, dtype)
+    out = dict(test="srt", gauge_length_m=gauge, force_at_1pct_N=_at_one_percent(strain, force),
+               stiffness_N_per_m=_linear_stiffness(strain, force, gauge),
+               strain=strain.tolist(), force_N=force.tolist())
+    return out, sim
+
+
+def mat(grid: GridSet, tcfg: GridTestConfig, dtype=jnp.float64):
+    cfg = grid.config
+    left, right = edge_clamp(grid, "left"), edge_clamp(grid, "right")
+    nodes = _nodes(grid)
+    xs, ys = grid.position[nodes, 0], grid.position[nodes, 1]
+    length = float(xs.max() - xs.min())
+    rows = np.unique(np.round(ys, 9))
+    pitch = float(np.min(np.diff(rows))) if len(rows) > 1 else cfg.l_r
+    width = float(ys.max() - ys.min()) + pitch        # + half an aperture on each side
+    strain, force, sim = _tension_run(grid, tcfg, left, right, length, dtype)
+    k = _linear_stiffness(strain, force, length)
+    out = dict(test="mat", clamp_distance_m=length, effective_width_m=width,
+               stiffness_N_per_m=k, effective_modulus_Pa=k * length / (cfg.D_n * width),
+               force_at_1pct_N=_at_one_percent(strain, force), strain=strain.tolist(),
+               force_N=force.tolist())
+    return out, sim
+
+
+def asm(grid: GridSet, tcfg: GridTestConfig, dtype=jnp.float64, force=None):
+    cfg = grid.config
+    f_mag = tcfg.asm_force if force is None else force
+    x = grid.position
+    nodes = _nodes(grid)
+    centre_xy = 0.5 * (x[nodes, :2].min(0) + x[nodes, :2].max(0))
+    c = nodes[np.argmin(np.linalg.norm(x[nodes, :2] - centre_xy, axis=1))]
+    clamp = edge_clamp(grid, "left") | edge_clamp(grid, "right") | edge_clamp(grid, "bottom") | \
+        edge_clamp(grid, "top")
+    # loaded balls: on each half rib of the central node, the rib ball nearest asm_radius
+    rel = x - x[c]
+    dist = np.linalg.norm(rel[:, :2], axis=1)
+    rib = np.isin(grid.role, RIB_ROLES) & (grid.node_of == c)
+    angles = np.round(np.degrees(np.arctan2(rel[:, 1], rel[:, 0])), 3)
+    loaded, arms = [], []
+    for ang in np.unique(angles[rib]):
+        cand = np.nonzero(rib & (angles == ang))[0]
+        k = cand[np.argmin(np.abs(dist[cand] - tcfg.asm_radius))]
+        loaded.append(k)
+        arms.append(dist[k])
+    loaded = np.array(loaded)
+    applied = np.zeros((len(x), 3))
+    tangent = np.stack([-rel[loaded, 1], rel[loaded, 0]], 1) / dist[loaded, None]
+    applied[loaded, :2] = f_mag * tangent
+    fixed = np.zeros((len(x), 6), bool)
+    fixed[clamp] = True
+    scene, system = grid_system(grid, fixed, np.zeros((len(x), 6)), applied,
+                                length_mode=tcfg.beam_length, dtype=dtype)
+    sim = Simulation(scene, system, chunk=512)
+    steps = sim.run_until(lambda s: average_ratio(s) < tcfg.equilibrium, tcfg.max_steps,
+                          every=4000, name=f"static equilibrium (average ratio < {tcfg.equilibrium})")
+    right = loaded[np.argmax(rel[loaded, 0])]
+    r = float(dist[right])
+    dy = float(np.asarray(sim.system.bodies.position)[right, 1] - x[right, 1])
+    theta = float(np.degrees(np.arctan(dy / r)))
+    moment = float(f_mag * np.sum(arms))
+    out = dict(test="asm", force_N=f_mag, n_ribs=int(len(loaded)), radius_m=r,
+               moment_Nm=moment, rotation_deg=theta, stiffness_Nm_per_deg=moment / theta,
+               steps=int(steps), equilibrium_ratio=float(average_ratio(sim.system)))
+    return out, sim
+
+
+RUNNERS = dict(srt=srt, asm=asm, mat=mat)
+
+
+def run_grid_test(path, test, out_dir=None, **overrides):
+    """Run one calibration test from a grid TOML; write summary.json and figures to out_dir."""
+    grid_cfg, tcfg = load_test_setup(path, test)
+    if overrides:
+        tcfg = dataclasses.replace(tcfg, **overrides)
+    dtype = jnp.float64 if tcfg.precision == "float64" else jnp.float32
+    if dtype == jnp.float64 and not jax.config.jax_enable_x64:
+        jax.config.update("jax_enable_x64", True)
+    t0 = time.time()
+    grid = generate_grid_set(grid_cfg)
+    out, sim = RUNNERS[test](grid, tcfg, dtype)
+    out.update(config=str(path), grid_kind=int(grid_cfg.kind), n_balls=grid.n_balls,
+               n_bonds=grid.n_bonds, beam_length=tcfg.beam_length, steps_total=int(sim.system.step),
+               grid_strain_energy_J=float(sim.system.strain), run_time_s=time.time() - t0,
+               setup=dataclasses.asdict(tcfg))
+    if out_dir:
+        os.makedirs(out_dir, exist_ok=True)
+        with open(os.path.join(out_dir, "summary.json"), "w") as fh:
+            json.dump(out, fh, indent=2)
+        out["figures"] = write_figures(out, grid, sim, out_dir)
+    return out
+
+
+def write_figures(out, grid, sim, out_dir):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    paths = []
+    if out["test"] in ("srt", "mat"):
+        fig, ax = plt.subplots(figsize=(5, 4))
+        ax.plot(100 * np.asarray(out["strain"]), out["force_N"], "-o", ms=3)
+        ax.axvline(1.0, color="0.7", lw=0.8)
+        ax.set_xlabel("extension (%)")
+        ax.set_ylabel("force (N)")
+        ax.set_title(f"{out['test'].upper()}: {out['force_at_1pct_N']:.1f} N at 1 %")
+        p = os.path.join(out_dir, f"{out['test']}_curve.png")
+        fig.tight_layout()
+        fig.savefig(p, dpi=120)
+        plt.close(fig)
+        paths.append(p)
+    x0 = np.asarray(grid.position)
+    x1 = np.asarray(sim.system.bodies.position)
+    disp = np.linalg.norm(x1 - x0, axis=1)
+    fig, ax = plt.subplots(figsize=(6, 5))
+    sc = ax.scatter(x1[:, 0], x1[:, 1], s=(2e3 * np.asarray(grid.radius)) ** 2, c=disp * 1e3,
+                    cmap="viridis")
+    fig.colorbar(sc, ax=ax, label="displacement (mm)")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(f"{out['test'].upper()}: deformed grid")
+    p = os.path.join(out_dir, f"{out['test']}_grid.png")
+    fig.tight_layout()
+    fig.savefig(p, dpi=120)
+    plt.close(fig)
+    paths.append(p)
+    return paths
