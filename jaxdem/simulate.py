@@ -111,9 +111,10 @@ class Simulation:
         self._run, self._init, self._refresh = _compiled(scene, record, self.chunk)
         systems = _batched(system, batched)
         group = np.asarray(systems.bodies.group[0])
+        bonded = [np.asarray(bl.idx[0]) for bl in systems.bonds]
+        bonded = np.concatenate(bonded, axis=1) if bonded else None
         self.finders = []
         for inter, params in zip(scene.interactions, systems.params):
-            one = jax.tree_util.tree_map(lambda a: a[0], systems.bodies)
             cut = max(interaction_cutoff(inter, jax.tree_util.tree_map(lambda a: a[k], systems.bodies),
                                          jax.tree_util.tree_map(lambda a: a[k], params))
                       for k in range(systems.dt.shape[0]))
@@ -121,7 +122,8 @@ class Simulation:
             needs_mask = not (in_groups.all() and inter.groups[0] == inter.groups[1])
             self.finders.append(PairFinder(scene.domain_lo, scene.domain_hi, cut, scene.skin,
                                            group if needs_mask else None, inter.groups,
-                                           capacity_multiplier))
+                                           capacity_multiplier, exclude=bonded,
+                                           n_bodies=len(group)))
         xs = systems.bodies.position
         self.nbrs = [f.allocate(xs) for f in self.finders]
         self.rebuilds, self.reallocations = 0, 0

@@ -92,6 +92,21 @@ def brute_force_pairs(position, radius, group=None, groups=(0, 0)):
     return {(int(p), int(q)): float(gap[p, q]) for p, q in zip(i, j)}
 
 
+def _partner_table(pairs, n):
+    """(N, K) table of each body's excluded partners, padded with a value no index takes."""
+    pairs = np.asarray(pairs)
+    deg = np.bincount(pairs.ravel(), minlength=n)
+    k = max(int(deg.max()), 1)
+    table = np.full((n, k), -1, np.int32)
+    fill = np.zeros(n, int)
+    for i, j in pairs.T:
+        table[i, fill[i]] = j
+        fill[i] += 1
+        table[j, fill[j]] = i
+        fill[j] += 1
+    return jnp.asarray(table)
+
+
 class PairFinder:
     """Host-side wrapper of one jax-md OrderedSparse neighbor list.
 
@@ -101,7 +116,10 @@ class PairFinder:
     """
 
     def __init__(self, domain_lo, domain_hi, r_cutoff, skin, group=None, groups=(0, 0),
-                 capacity_multiplier=1.5, exclude_mask=None):
+                 capacity_multiplier=1.5, exclude=None, n_bodies=None):
+        """group/groups: keep only pairs between bodies of these two groups. exclude: (2, B)
+        pairs that must never appear (bonded pairs: they interact through their bond);
+        it needs n_bodies."""
         from jax_md import partition, space  # heavy import, only where lists are built
 
         self.lo = np.asarray(domain_lo, float)
@@ -111,17 +129,25 @@ class PairFinder:
         size = np.maximum(np.asarray(domain_hi, float) - self.lo, 3.05 * cutoff)
         self.box = size
         disp, _ = space.free()
-        mask_fn = None
-        if group is not None:
-            g = jnp.asarray(np.asarray(group, np.int32))
-            a, b = groups
+        g = None if group is None else jnp.asarray(np.asarray(group, np.int32))
+        partners = None
+        if exclude is not None and np.size(exclude):
+            partners = _partner_table(exclude, n_bodies)
+        a, b = groups
 
-            def mask_fn(idx):
-                n = idx.shape[0]
-                gi = g[:, None]
-                gj = g[jnp.clip(idx, 0, n - 1)]
-                ok = ((gi == a) & (gj == b)) | ((gi == b) & (gj == a))
-                return jnp.where(ok, idx, n)
+        def mask_fn(idx):
+            n = idx.shape[0]
+            jc = jnp.clip(idx, 0, n - 1)
+            ok = idx < n
+            if g is not None:
+                gi, gj = g[:, None], g[jc]
+                ok &= ((gi == a) & (gj == b)) | ((gi == b) & (gj == a))
+            if partners is not None:
+                ok &= ~jnp.any(idx[:, :, None] == partners[:, None, :], axis=-1)
+            return jnp.where(ok, idx, n)
+
+        if g is None and partners is None:
+            mask_fn = None
         kw = dict(format=partition.NeighborListFormat.OrderedSparse, custom_mask_function=mask_fn,
                   capacity_multiplier=capacity_multiplier)
         self._fns = partition.neighbor_list(disp, jnp.asarray(size), self.r_cutoff,
