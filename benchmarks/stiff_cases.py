@@ -162,46 +162,43 @@ def packing_case(name, group, diameters, young=E0, density=RHO, fric=0.3, dampin
     return row
 
 
-def relax_case(name, group, state, density, steps=3000, precision="float64", damping=0.7):
-    """The final (loaded, walls stopped) state of another packing rebuilt with a new density:
-    fresh bodies and walls at the same places, then `steps` steps of relaxation."""
-    dtype = A.DTYPES[precision]
-    sb, sw = state.bodies, state.walls
-    x = np.asarray(sb.position, np.float64)
-    r = np.asarray(sb.radius, np.float64)
-    pt = np.asarray(sw.point, np.float64)
-    lo = np.array([pt[0, 0], pt[2, 1], pt[4, 2]])
-    hi = np.array([pt[1, 0], pt[3, 1], pt[5, 2]])
-    b = make_spheres(x, r, density=density, young=np.asarray(sb.young, np.float64), poisson=NU,
-                     velocity=np.asarray(sb.velocity, np.float64), damping=damping, dtype=dtype)
-    walls = box_walls(lo, hi, emod=5e8, dtype=dtype)
-    scene = Scene((PairInteraction("gg", "hill"),), tuple(lo - 0.2 * (hi - lo)),
-                  tuple(hi + 0.2 * (hi - lo)), skin=0.2 * float(r.min()),
-                  timestep=TimestepPolicy("auto", safety=SAFETY), local_damping=True)
-    system = make_system(scene, b, walls, (hill_params(fric=0.3, dtype=dtype),))
-    row = dict(case=name, group=group, kind="packing", precision=precision, n=len(r),
-               r_min=float(r.min()), r_max=float(r.max()), density=density, relax_steps=steps)
-    t_a = time.perf_counter()
-    sim = Simulation(scene, system, record=_rec_pack, chunk=1000, capacity_multiplier=3.0)
-    sim.rebuild()
-    row["pair_capacity"] = int(sim.nbrs[0].idx.shape[-1])
-    recs, err, t0 = [], None, None
+def lighten_case(name, group, sim, density, steps=3000):
+    """Continue a finished packing Simulation (walls stopped, loaded) after scaling every
+    body's mass and inertia to `density` with sim.apply (which re-evaluates forces and dt);
+    the energy ledger restarts at that state so the balance covers this phase only."""
+    rho0 = RHO
+
+    def lighten(s):
+        b = s.bodies
+        f = density / rho0
+        b = b.replace(mass=b.mass * f, inertia=b.inertia * f)
+        ke = 0.5 * (jnp.sum(b.mass[:, None] * b.velocity**2) + jnp.sum(b.inertia[:, None] * b.omega**2))
+        e = jax.tree_util.tree_map(jnp.zeros_like, s.energy)
+        e = e.replace(kinetic=ke, strain=s.strain, initial=ke + s.strain)
+        if hasattr(e, "exchanged"):
+            e = e.replace(exchanged=ke + s.strain)
+        return s.replace(bodies=b, energy=e)
+
+    row = dict(case=name, group=group, kind="packing", precision=str(sim.system.dt.dtype),
+               n=int(sim.system.bodies.n), density=density, relax_steps=steps,
+               pair_capacity=int(sim.nbrs[0].idx.shape[-1]), compile_s=0.0)
+    step0, reb0 = int(sim.system.step), sim.rebuilds
+    t0 = time.perf_counter()
+    recs, err = [], None
     try:
-        recs.append(sim.run(1))
-        t0 = time.perf_counter()
-        row["compile_s"] = t0 - t_a
-        recs.append(sim.run(steps - 1))
+        sim.apply(lighten)
+        row["dt_after_apply"] = float(sim.system.dt)
+        recs.append(sim.run(steps))
     except InstabilityError as exc:
         err = exc
-    row["wall_s"] = time.perf_counter() - (t0 or time.perf_counter())
-    row["steps"] = int(sim.system.step)
-    row["simulated_s"] = float(sim.system.time)
+    row["wall_s"] = time.perf_counter() - t0
+    row["steps"] = int(sim.system.step) - step0
     row["energy_balance_rel"], row["energy_available_J"] = _balance(sim)
     rec = [r_ for r_ in recs if r_ is not None]
     if rec:
         dt = np.concatenate([r_["dt"][:, 0] for r_ in rec]).astype(float)
         row.update(dt_min=float(dt.min()), dt_max=float(dt.max()), dt_median=float(np.median(dt)))
-    row["rebuilds"], row["reallocations"] = sim.rebuilds, sim.reallocations
+    row["rebuilds"], row["reallocations"] = sim.rebuilds - reb0, sim.reallocations
     if err is not None:
         row.update(stable=False, error=str(err), error_kind=err.kind, error_step=err.step,
                    error_body=err.body)
@@ -310,22 +307,17 @@ def run_all(log, quick=False):
     # (iii) wet, suction 1 MPa ------------------------------------------------------------
     add(wet_pair_case("wet pair R 5 mm, psi 1 MPa", "iii"))
     add(wet_pair_case("wet pair R 7.5 / 5 mm, psi 1 MPa", "iii", r1=7.5e-3, r2=5e-3))
-    add(wet_pair_case("wet pair R 5 mm, psi 1 MPa, dt_prev reset after make_wet", "iii",
-                      reset_dt_prev=True))
-    add(wet_pair_case("wet pair R 7.5 / 5 mm, psi 1 MPa, dt_prev reset after make_wet", "iii",
-                      r1=7.5e-3, r2=5e-3, reset_dt_prev=True))
     add(packing_case(f"wet packing {n}, psi 1 MPa", "iii", d60, target_porosity=0.50,
                      wet=(1e6, 1e-3), relax_steps=4000))
     # (iv) very small masses --------------------------------------------------------------
     for prec in ("float64", "float32"):
         add(impact_case("impact rho 1e-3 kg/m3, R 5 mm", "iv", precision=prec, rho1=1e-3,
                         rho2=1e-3))
-        add(impact_case("impact R 0.1 mm", "iv", precision=prec, r1=1e-4, r2=1e-4))
+    add(impact_case("impact R 0.1 mm", "iv", r1=1e-4, r2=1e-4))
     add(packing_case(f"packing {n}, d 0.14-0.20 mm", "iv", d60 / 100.0))
     add(packing_case(f"packing {n}, d 0.14-0.20 mm", "iv", d60 / 100.0, precision="float32"))
-    for prec in ("float64", "float32"):
-        add(relax_case(f"loaded packing {n} (from (i) baseline) with rho 1e-3 kg/m3, relaxing",
-                       "iv", base["sim"].system, 1e-3, precision=prec))
+    add(lighten_case(f"loaded packing {n} of (i) baseline, density set to 1e-3 kg/m3 "
+                     "(sim.apply), relaxing", "iv", base["sim"], 1e-3))
     # (v) neighbour skin below the kinematic bound ---------------------------------------
     add(impact_case("impact R 5 mm, skin 1e-5 m (0.002 R)", "v", skin=1e-5, gap0=2e-3))
     return rows
@@ -397,16 +389,18 @@ def write_markdown(path, rows, meta):
                   "damping 0.7, run until the overlap is within 1e-6 of the closed form "
                   "delta = (F_m/h_n)^(2/3):", "",
                   "| case | stable | delta closed (m) | delta final (m) | rel. err | peak overlap (m) | "
-                  "dt range (s) | steps | balance | run time (s) |",
-                  "|---|---|---|---|---|---|---|---|---|---|"]
+                  "dt range (s) | dt / dt_prev after make_wet (s) | steps | balance | run time (s) |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|"]
             for r in wet:
+                dts = f"{r['dt_after_make_wet']:.3g} / {_g(r.get('dt_prev_after_make_wet'))}"
                 if not r.get("stable"):
-                    L.append(f"| {r['case']} | NO: {r.get('error')} | {r['delta_closed']:.6g} | | | | | "
-                             f"{r['steps']} | | {r['wall_s']:.2f} |")
+                    L.append(f"| {r['case']} | NO: {r.get('error')} (max speed "
+                             f"{r.get('speed_at_error', float('nan')):.3g} m/s) | {r['delta_closed']:.6g} "
+                             f"| | | | | {dts} | {r['steps']} | | {r['wall_s']:.2f} |")
                     continue
                 L.append(f"| {r['case']} | yes | {r['delta_closed']:.6g} | {r['delta_final']:.6g} | "
                          f"{r['err_delta_closed']:.1e} | {r['max_overlap']:.4g} | {r['dt_min']:.3g} - "
-                         f"{r['dt_max']:.3g} | {r['steps']} | {r['energy_balance_rel']:.1e} | "
+                         f"{r['dt_max']:.3g} | {dts} | {r['steps']} | {r['energy_balance_rel']:.1e} | "
                          f"{r['wall_s']:.2f} |")
             L.append("")
         pk = [r for r in sel if r["kind"] == "packing"]

@@ -46,12 +46,16 @@ class PairInteraction:
 @dataclasses.dataclass(frozen=True)
 class BondInteraction:
     """A static list of bonded pairs (grid ribs and junctions) using `law`: 'pbond' (linear
-    parallel bond) or 'beam'. Bonded pairs never also get an unbonded contact."""
+    parallel bond) or 'beam'. Bonded pairs never also get an unbonded contact. `breakable`
+    traces the parallel-bond strength check (off: pdPkg grids never break)."""
     name: str
     law: str = "pbond"
+    breakable: bool = False
 
     def __post_init__(self):
         V.check_choice(f"bond interaction '{self.name}'.law", self.law, BOND_LAWS)
+        if self.breakable and self.law != "pbond":
+            raise V.ConfigError(f"bond interaction '{self.name}': breakage is defined for pbond only")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -218,6 +222,8 @@ def make_system(scene: Scene, bodies: Spheres, walls: Walls | None = None, param
     walls = no_walls(bodies.position.dtype) if walls is None else walls
     check_system_inputs(scene, bodies, walls, params)
     bond_lists = check_bonds(scene, bodies, bonds, bond_params)
+    bond_params = tuple(jax.tree_util.tree_map(lambda a: jnp.asarray(a, bodies.position.dtype), p)
+                        for p in bond_params)
     V.check_positive("dt", dt)
     dtype = bodies.position.dtype
     n = bodies.n
@@ -255,8 +261,15 @@ def check_bonds(scene, bodies, bonds, bond_params):
         if not isinstance(p, want):
             raise V.ConfigError(f"bond params for '{inter.name}' must be {want.__name__}")
         for f in dataclasses.fields(p):
-            V.check_positive(f"{inter.name}.{f.name}", getattr(p, f.name)) if f.name != "poisson" \
-                else V.check_poisson(f"{inter.name}.poisson", getattr(p, f.name))
+            val = getattr(p, f.name)
+            if f.name == "poisson":
+                V.check_poisson(f"{inter.name}.poisson", val)
+            elif f.name in ("tensile", "shear"):
+                V.check_range(f"{inter.name}.{f.name}", np.where(np.isinf(val), 1.0, val), lo=0.0, lo_open=True)
+            elif f.name == "beta":
+                V.check_range(f"{inter.name}.beta", val, 0.0, 1.0)
+            else:
+                V.check_positive(f"{inter.name}.{f.name}", val)
         b = idx.shape[1]
         d = x[idx[1]] - x[idx[0]]
         n = d / np.linalg.norm(d, axis=1, keepdims=True)
@@ -266,7 +279,8 @@ def check_bonds(scene, bodies, bonds, bond_params):
         t[bad] = np.cross(n[bad], [1.0, 0.0, 0.0])
         t /= np.linalg.norm(t, axis=1, keepdims=True)
         z = jnp.zeros((b,), dtype)
-        state = BondState(z, jnp.zeros((b, 3), dtype), z, jnp.zeros((b, 3), dtype), jnp.asarray(t, dtype))
+        state = BondState(z, jnp.zeros((b, 3), dtype), z, jnp.zeros((b, 3), dtype),
+                          jnp.asarray(t, dtype), jnp.zeros((b,), bool))
         out.append(BondList(jnp.asarray(idx, jnp.int32), state))
     return tuple(out)
 

@@ -104,3 +104,29 @@ def test_beam_chain_matches_timoshenko(axis):
         want = f * ell**3 / (3 * e * i) + f * ell / (kappa * g * area)
         assert _tip(s)[comp] == pytest.approx(want, rel=TOL)
         assert float(s.strain) == pytest.approx(0.5 * f * _tip(s)[comp], rel=TOL)
+
+
+def test_breakable_bond_breaks_at_its_tensile_strength():
+    """Two bonded balls pulled apart at a prescribed speed: with a finite tensile strength
+    the bond carries F_n = K_n u until F_n / A reaches sigma_c, then nothing; with the
+    default (infinite) strength it never breaks."""
+    for sigma_c, should_break in ((1e5, True), (float("inf"), False)):
+        x = np.array([[0.0, 0, 0], [2 * R, 0, 0]])
+        fixed = np.ones((2, 6), bool)
+        presc = np.zeros((2, 6))
+        presc[1, 0] = 0.01
+        b = make_spheres(x, R, density=950.0, group=GRID, fixed=fixed, prescribed=presc,
+                         velocity=presc[:, :3])
+        sc = Scene((), (-0.01,) * 3, (0.02, 0.01, 0.01), skin=1e-3,
+                   timestep=TimestepPolicy("fixed"),
+                   bonds=(BondInteraction("b", "pbond", breakable=np.isfinite(sigma_c)),))
+        p = ParallelBondParams(jnp.asarray(EMOD), jnp.asarray(KRAT), jnp.asarray(RB),
+                               jnp.asarray(sigma_c), jnp.asarray(float("inf")), jnp.asarray(1.0))
+        s = make_system(sc, b, bonds=(np.array([[0], [1]]),), bond_params=(p,), dt=1e-7)
+        rec = Simulation(sc, s, record=lambda s: (s.bonds[0].state.fn[0],
+                                                  s.bonds[0].state.broken[0])).run(3000)
+        fn, broken = rec[0][:, 0], rec[1][:, 0]
+        assert bool(broken[-1]) == should_break
+        if should_break:
+            k = np.argmax(broken)
+            assert fn[k - 1] / (np.pi * RB**2) < sigma_c <= fn[k] / (np.pi * RB**2)

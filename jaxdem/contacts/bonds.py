@@ -40,12 +40,13 @@ from jaxdem.contacts.geometry import safe_norm, tangential
 class BondState:
     """fn (B,) axial force, tension positive; fs (B,3) shear force on piece 2; mt (B,) twist
     moment on piece 2 about n; mb (B,3) bending moment on piece 2; frame (B,3) unit axis t1
-    in the contact plane (the grid normal for grid bonds)."""
+    in the contact plane (the grid normal for grid bonds); broken (B,) bool."""
     fn: jax.Array
     fs: jax.Array
     mt: jax.Array
     mb: jax.Array
     frame: jax.Array
+    broken: jax.Array
 
 
 @pytree
@@ -61,10 +62,15 @@ class BondStiffness:
 
 @pytree
 class ParallelBondParams:
-    """emod E* (Pa), krat kappa* (> 0), radius Rb (m): scalars or per-bond (B,)."""
+    """emod E* (Pa), krat kappa* (> 0), radius Rb (m): scalars or per-bond (B,).
+    tensile, shear: strengths sigma_c, tau_c (Pa) and beta the moment-contribution factor,
+    used only by a `breakable` bond interaction (pdPkg grids have infinite strength)."""
     emod: jax.Array
     krat: jax.Array
     radius: jax.Array
+    tensile: jax.Array = float("inf")
+    shear: jax.Array = float("inf")
+    beta: jax.Array = 1.0
 
 
 @pytree
@@ -128,9 +134,20 @@ def _carry_with_plane(v, n, spin):
     return rotate_about(proj, n, spin)
 
 
+def parallel_bond_breaks(state: BondState, p: ParallelBondParams):
+    """PFC strength check: sigma = F_n/A + beta |M_b| Rb/I >= sigma_c (tension) or
+    tau = |F_s|/A + beta |M_t| Rb/J >= tau_c breaks the bond for good."""
+    area = jnp.pi * p.radius**2
+    inertia = 0.25 * jnp.pi * p.radius**4
+    sigma = state.fn / area + p.beta * safe_norm(state.mb) * p.radius / inertia
+    tau = safe_norm(state.fs) / area + p.beta * jnp.abs(state.mt) * p.radius / (2.0 * inertia)
+    return state.broken | (sigma >= p.tensile) | (tau >= p.shear)
+
+
 def bond_update(geom, omega1, omega2, state: BondState, k: BondStiffness, dt):
     """One incremental step. Returns (force on piece 2 (B,3), moment on piece 2 (B,3),
-    new state, strain energy (B,)). Piece 1 takes the opposite force and moment."""
+    new state, strain energy (B,)). Piece 1 takes the opposite force and moment; a broken
+    bond carries nothing."""
     n = geom.normal
     spin = 0.5 * jnp.sum((omega1 + omega2) * n, -1) * dt
     t1 = _carry_with_plane(state.frame, n, spin)
@@ -162,6 +179,8 @@ def bond_update(geom, omega1, omega2, state: BondState, k: BondStiffness, dt):
 
     strain = (e(fn, k.kn) + e(along(fs, t1), k.ks1) + e(along(fs, t2), k.ks2) + e(mt, k.kt)
               + e(along(mb, t1), k.kb1) + e(along(mb, t2), k.kb2))
-    valid = geom.valid[:, None]
-    new = BondState(fn, fs, mt, mb, t1)
-    return jnp.where(valid, force, 0.0), jnp.where(valid, moment, 0.0), new, jnp.where(geom.valid, strain, 0.0)
+    intact = geom.valid & ~state.broken
+    valid = intact[:, None]
+    new = BondState(fn, fs, mt, mb, t1, state.broken)
+    return (jnp.where(valid, force, 0.0), jnp.where(valid, moment, 0.0), new,
+            jnp.where(intact, strain, 0.0))

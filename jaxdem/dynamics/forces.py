@@ -11,7 +11,8 @@ import jax.numpy as jnp
 from jaxdem.contacts.geometry import ContactGeometry, PairHistory, ball_ball, safe_norm
 from jaxdem.contacts.hill import hill_contact
 from jaxdem.contacts.linear import LinearParams, linear_contact
-from jaxdem.contacts.bonds import beam_stiffness, bond_update, parallel_bond_stiffness
+from jaxdem.contacts.bonds import (beam_stiffness, bond_update, parallel_bond_breaks,
+                                   parallel_bond_stiffness)
 from jaxdem.neighbors.pairs import PairList
 from jaxdem.tree import pytree
 
@@ -92,6 +93,9 @@ def _bond_contacts(inter, params, blist, b, dt):
     else:
         k = beam_stiffness(params)
     f2, m2, state, strain = bond_update(g, b.omega[ic], b.omega[jc], blist.state, k, dt)
+    if inter.breakable:
+        with jax.named_scope("bond_strength"):
+            state = state.replace(broken=parallel_bond_breaks(state, params))
     ks = jnp.maximum(k.ks1, k.ks2)
     k_t = k.kn + ks
     k_rot = k.kt + jnp.maximum(k.kb1, k.kb2)
