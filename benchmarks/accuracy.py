@@ -330,6 +330,9 @@ def compress_setup(precision, safety, n_grains, wall_speed, fric, seed):
 def run_compress(scene, system, t_final, chunk=1000, cap=3.0):
     recs, err = [], None
     sim, t_setup = start(scene, system, _rec_compress, chunk, capacity_multiplier=cap)
+    s0 = sim.system                                # initialized state at t = 0
+    rec0 = dict(t=np.zeros(1), fn=np.asarray(_rec_compress(s0)["fn"], np.float64)[None],
+                pt=np.asarray(s0.walls.point, np.float64)[None])
     clock = Clock(sim, t_setup)
     try:
         recs.append(clock.first())
@@ -348,16 +351,20 @@ def run_compress(scene, system, t_final, chunk=1000, cap=3.0):
         out.update(stable=False, error=str(err))
         return out, None
     rec = _cat_multi(recs)
-    t = rec["t"]
-    stress = _stress(rec["fn"], rec["pt"])
+    t = np.concatenate([rec0["t"], rec["t"]])
+    stress = _stress(np.concatenate([rec0["fn"], rec["fn"]]), np.concatenate([rec0["pt"], rec["pt"]]))
     k = int(np.searchsorted(t, t_final))          # t[k-1] < T <= t[k]
     a = (t_final - t[k - 1]) / (t[k] - t[k - 1])
     sig = float((1 - a) * stress[k - 1] + a * stress[k])
+    # time average over [0, T] (trapezoid on the step samples, the last interval cut at T)
+    tt = np.concatenate([t[:k], [t_final]])
+    ss = np.concatenate([stress[:k], [sig]])
+    sig_mean = float(np.sum(0.5 * (ss[1:] + ss[:-1]) * np.diff(tt)) / t_final)
     # leapfrog drift is exact-linear within a step: x(T) = x - v_{n-1/2} (t_n - T)
     x = np.asarray(s.bodies.position, np.float64)
     v = np.asarray(s.bodies.velocity, np.float64)
     x_t = x - v * (float(s.time) - t_final)
-    out.update(stable=True, stress_Pa=sig, dt_min=float(rec["dt"].min()),
+    out.update(stable=True, stress_Pa=sig, stress_mean_Pa=sig_mean, dt_min=float(rec["dt"].min()),
                dt_max=float(rec["dt"].max()), t_end=float(s.time))
     return out, dict(x=x_t, r=np.asarray(s.bodies.radius, np.float64))
 
@@ -412,23 +419,37 @@ def compress_sweep(log, n_grains, t_final, wall_speed=0.5, fric=0.3, seed=7,
     log(f"compress reference safety {ref_safety}: stress {ref['stress_Pa']:.6g} Pa, "
         f"{ref['steps']} steps, dt {ref['dt_min']:.3g}..{ref['dt_max']:.3g}, {ref['wall_s']:.1f} s, "
         f"balance {ref['energy_balance_rel']:.1e}")
+    def compare(res, state, label):
+        if state is not None:
+            d = np.linalg.norm(state["x"] - ref_state["x"], axis=1) / ref_state["r"]
+            res.update(err_stress_ref=abs(res["stress_Pa"] / ref["stress_Pa"] - 1),
+                       err_stress_mean_ref=abs(res["stress_mean_Pa"] / ref["stress_mean_Pa"] - 1),
+                       err_pos_rms=float(np.sqrt(np.mean(d**2))), err_pos_max=float(d.max()))
+            log(f"compress {label}: stress {res['stress_Pa']:.6g} Pa (err {res['err_stress_ref']:.2e}, "
+                f"time-mean err {res['err_stress_mean_ref']:.2e}), pos rms/R {res['err_pos_rms']:.2e} "
+                f"max/R {res['err_pos_max']:.2e}, {res['steps']} steps, "
+                f"dt {res['dt_min']:.3g}..{res['dt_max']:.3g}, {res['wall_s']:.1f} s, "
+                f"balance {res['energy_balance_rel']:.1e}")
+        else:
+            log(f"compress {label}: {res.get('error')}")
+
+    # chaos floor: the reference run again from positions moved by 1e-9 R (random directions)
+    rng = np.random.default_rng(0)
+    r0 = np.asarray(st0.bodies.radius)
+    kick = rng.normal(size=r0.shape + (3,))
+    kick *= (1e-9 * r0 / np.linalg.norm(kick, axis=1))[:, None]
+    st_p = st0.replace(bodies=st0.bodies.replace(position=st0.bodies.position + kick))
+    floor, fstate = run_compress(scene_with(ref_safety), st_p, t_final)
+    floor.update(case="compress", precision="float64", mode="perturbed", param=ref_safety)
+    compare(floor, fstate, f"float64 safety {ref_safety}, positions moved by 1e-9 R (floor)")
     rows = []
     for prec in ("float64", "float32"):
         for safety in safeties:
             res, state = run_compress(scene_with(safety), _cast(st0, DTYPES[prec]), t_final)
             res.update(case="compress", precision=prec, mode="auto", param=safety)
-            if state is not None:
-                d = np.linalg.norm(state["x"] - ref_state["x"], axis=1) / ref_state["r"]
-                res.update(err_stress_ref=abs(res["stress_Pa"] / ref["stress_Pa"] - 1),
-                           err_pos_rms=float(np.sqrt(np.mean(d**2))), err_pos_max=float(d.max()))
-                log(f"compress {prec} safety {safety}: stress {res['stress_Pa']:.6g} Pa "
-                    f"(err {res['err_stress_ref']:.2e}), pos rms/R {res['err_pos_rms']:.2e} "
-                    f"max/R {res['err_pos_max']:.2e}, {res['steps']} steps, "
-                    f"dt {res['dt_min']:.3g}..{res['dt_max']:.3g}, {res['wall_s']:.1f} s, "
-                    f"balance {res['energy_balance_rel']:.1e}")
-            else:
-                log(f"compress {prec} safety {safety}: {res.get('error')}")
+            compare(res, state, f"{prec} safety {safety}")
             rows.append(res)
+    ref["floor"] = floor
     info.update(n_grains=n_grains, t_final_s=t_final, wall_speed_m_s=wall_speed, fric=fric,
                 seed=seed, d_lo=cfg.d_lo, d_hi=cfg.d_hi, local_damping=cfg.damping,
                 wall_emod=cfg.wall_emod, cloud_porosity=cfg.cloud_porosity, ref_safety=ref_safety,
@@ -462,7 +483,8 @@ def write_markdown(path, meta, cf, impact_ref, impact_rows, comp_info, comp_ref,
          f"(err {impact_ref['err_tc_closed']:.1e}), restitution {impact_ref['restitution']:.8f}.", "",
          "Peak force = largest sampled contact force; contact duration from the zero crossings "
          "of the gap (linear between leapfrog samples). |de| = error of the coefficient of "
-         "restitution vs the reference (energy error of the scheme).", "",
+         "restitution vs the reference (energy error of the scheme). Run time = best of 3; for "
+         "two bodies it is the fixed host cost of the chunk loop (tens of ms), not the steps.", "",
          "| precision | timestep | dt in contact (s) | contact steps | F err vs closed | "
          "F err vs ref | t_c err vs closed | t_c err vs ref | abs(de) | run time (ms) |",
          "|---|---|---|---|---|---|---|---|---|---|"]
@@ -488,21 +510,30 @@ def write_markdown(path, meta, cf, impact_ref, impact_rows, comp_info, comp_ref,
           f"loaded state (pair histories kept, clock and energy ledger reset, cast to float32 for "
           f"the float32 runs) every run continues the same compression for {ci['t_final_s'] * 1e3:g} ms. "
           f"Error measures at exactly t = {ci['t_final_s'] * 1e3:g} ms: mean wall stress over the "
-          f"current face areas (interpolated between the two steps around t) and grain centres "
-          f"(moved back to t along the leapfrog drift), against a float64 run at safety "
-          f"{ci['ref_safety']}: stress {comp_ref['stress_Pa']:.6g} Pa, {comp_ref['steps']} steps, "
-          f"{comp_ref['wall_s']:.1f} s, energy balance {comp_ref['energy_balance_rel']:.1e} of the "
-          f"energy available.", "",
+          f"current face areas (interpolated between the two steps around t), its time average "
+          f"over the {ci['t_final_s'] * 1e3:g} ms, and grain centres (moved back to t along the "
+          f"leapfrog drift), against a float64 run at safety {ci['ref_safety']}: stress "
+          f"{comp_ref['stress_Pa']:.6g} Pa (time average {comp_ref['stress_mean_Pa']:.6g} Pa), "
+          f"{comp_ref['steps']} steps, {comp_ref['wall_s']:.1f} s, energy balance "
+          f"{comp_ref['energy_balance_rel']:.1e} of the energy available. The first row repeats the "
+          f"reference with every grain moved by 1e-9 R: the spread that any perturbation (rounding "
+          f"included) grows to in this time, i.e. the floor below which no timestep or precision "
+          f"can be judged.", "",
           "| precision | safety | steps | dt range (s) | stress (Pa) | stress err vs ref | "
-          "position err rms / R | max / R | energy balance / available | run time (s) |",
-          "|---|---|---|---|---|---|---|---|---|---|"]
-    for r in comp_rows:
+          "time-mean stress err | position err rms / R | max / R | energy balance / available | "
+          "run time (s) |",
+          "|---|---|---|---|---|---|---|---|---|---|---|"]
+    floor = comp_ref.get("floor")
+    for r in ([floor] if floor else []) + list(comp_rows):
+        lab = (f"{r['param']}, grains moved 1e-9 R (floor)" if r["mode"] == "perturbed"
+               else f"{r['param']}")
         if not r.get("stable"):
-            L.append(f"| {r['precision']} | {r['param']} | {r['steps']} | - | {r.get('error')} | | | | | "
+            L.append(f"| {r['precision']} | {lab} | {r['steps']} | - | {r.get('error')} | | | | | | "
                      f"{r['wall_s']:.2f} |")
             continue
-        L.append(f"| {r['precision']} | {r['param']} | {r['steps']} | {r['dt_min']:.3g} - "
+        L.append(f"| {r['precision']} | {lab} | {r['steps']} | {r['dt_min']:.3g} - "
                  f"{r['dt_max']:.3g} | {r['stress_Pa']:.5g} | {_g(r.get('err_stress_ref'), '{:.2e}')} | "
+                 f"{_g(r.get('err_stress_mean_ref'), '{:.2e}')} | "
                  f"{_g(r.get('err_pos_rms'), '{:.2e}')} | {_g(r.get('err_pos_max'), '{:.2e}')} | "
                  f"{r['energy_balance_rel']:.1e} | {r['wall_s']:.2f} |")
     eng = {r["param"]: r.get("err_restitution") for r in impact_rows
@@ -530,7 +561,7 @@ def write_markdown(path, meta, cf, impact_ref, impact_rows, comp_info, comp_ref,
         fh.write("\n".join(L) + "\n")
 
 
-def write_plot(path, impact_rows, comp_rows):
+def write_plot(path, impact_rows, comp_rows, floor=None):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -543,10 +574,11 @@ def write_plot(path, impact_rows, comp_rows):
                   and "err_F_ref" in r]
             if not rs:
                 continue
+            rs = sorted(rs, key=lambda r: -r["param"])      # coarse to fine
             t = np.array([r["wall_s"] for r in rs])
             for key, ls, name in (("err_F_ref", "-", "peak force"), ("err_tc_ref", ":", "t_c")):
                 e = np.maximum([r[key] for r in rs], 1e-16)
-                o = np.argsort(t)
+                o = np.arange(len(rs))
                 ax.loglog(t[o], e[o], ls, marker=mk, color=colors[prec], mfc="none" if ls == ":" else None,
                           label=f"impact {prec} {mode}: {name}")
             for r in rs:
@@ -555,26 +587,35 @@ def write_plot(path, impact_rows, comp_rows):
                             textcoords="offset points", xytext=(3, 2))
     ax.set_xlabel("run time of the time loop (s)")
     ax.set_ylabel("relative error vs float64 fine-dt reference")
-    ax.set_title("(a) Hertz impact (labels: safety / fixed dt)")
+    ax.set_title("(a) Hertz impact (labels: safety / fixed dt; lines coarse to fine)")
     ax.legend(fontsize=6)
     ax = axes[1]
     for prec in ("float64", "float32"):
         rs = [r for r in comp_rows if r["precision"] == prec and "err_stress_ref" in r]
         if not rs:
             continue
+        rs = sorted(rs, key=lambda r: -r["param"])          # coarse to fine
         t = np.array([r["wall_s"] for r in rs])
-        o = np.argsort(t)
-        for key, ls, name in (("err_stress_ref", "-", "mean wall stress"),
-                              ("err_pos_rms", ":", "positions (rms / R)")):
+        o = np.arange(len(rs))
+        for key, ls, mk, name in (("err_stress_ref", "-", "o", "final wall stress"),
+                                  ("err_stress_mean_ref", "--", "^", "time-mean wall stress"),
+                                  ("err_pos_rms", ":", "s", "positions (rms / R)")):
             e = np.maximum([r[key] for r in rs], 1e-16)
-            ax.loglog(t[o], e[o], ls, marker="o", color=colors[prec], label=f"compression {prec}: {name}")
+            ax.loglog(t[o], e[o], ls, marker=mk, color=colors[prec],
+                      label=f"compression {prec}: {name}")
         for r in rs:
             ax.annotate(f"{r['param']}", (r["wall_s"], max(r["err_stress_ref"], 1e-16)), fontsize=7,
                         textcoords="offset points", xytext=(3, 2))
+    if floor and "err_stress_ref" in floor:
+        for key, ls, name in (("err_stress_ref", "-", "final stress"),
+                              ("err_stress_mean_ref", "--", "time-mean stress"),
+                              ("err_pos_rms", ":", "positions")):
+            ax.axhline(max(floor[key], 1e-16), color="grey", ls=ls, lw=0.8,
+                       label=f"floor (reference from grains moved 1e-9 R): {name}")
     ax.set_xlabel("run time of the time loop (s)")
     ax.set_ylabel("relative error vs float64 safety-0.05 reference")
     ax.set_title("(b) isotropic compression (labels: safety)")
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=6, loc="lower left")
     fig.tight_layout()
     fig.savefig(path, dpi=130)
     plt.close(fig)
@@ -589,10 +630,10 @@ def run_meta(t_start, load_before):
     def git(*a):
         try:
             return subprocess.run(["git", *a], cwd=ROOT, capture_output=True, text=True,
-                                  timeout=20).stdout.strip()
+                                  timeout=20).stdout.rstrip("\n")
         except Exception:
             return ""
-    dirty = [ln[3:] for ln in git("status", "--porcelain", "--", "jaxdem").splitlines()]
+    dirty = [ln[3:] for ln in git("status", "--porcelain", "--", "jaxdem").splitlines() if ln]
     return dict(machine=f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPU cores, "
                         f"{jax.devices()[0].platform}",
                 jax=jax.__version__, git_head=git("rev-parse", "--short", "HEAD"),
@@ -622,7 +663,19 @@ def main(argv=None):
     ap.add_argument("--cache", action="store_true",
                     help="persistent XLA compilation cache in benchmarks/_work (faster reruns)")
     ap.add_argument("--out", default=RESULTS)
+    ap.add_argument("--replot", action="store_true",
+                    help="only rewrite accuracy.md/png from an existing accuracy.json")
     args = ap.parse_args(argv)
+    if args.replot:
+        with open(os.path.join(args.out, "accuracy.json")) as fh:
+            d = json.load(fh)
+        im, co = d["impact"], d["compression"]
+        write_markdown(os.path.join(args.out, "accuracy.md"), d["meta"], im["closed_form"],
+                       im["reference"], im["runs"], co["setup"], co["reference"], co["runs"],
+                       d["variable_step_kick_1d"])
+        write_plot(os.path.join(args.out, "accuracy.png"), im["runs"], co["runs"],
+                   co["reference"].get("floor"))
+        return
     if args.cache:
         enable_cache()
     os.makedirs(args.out, exist_ok=True)
@@ -644,7 +697,7 @@ def main(argv=None):
         json.dump(_clean(data), fh, indent=1)
     write_markdown(os.path.join(args.out, "accuracy.md"), meta, cf, iref, irows, cinfo, cref, crows,
                    diag)
-    write_plot(os.path.join(args.out, "accuracy.png"), irows, crows)
+    write_plot(os.path.join(args.out, "accuracy.png"), irows, crows, cref.get("floor"))
     log(f"wrote {args.out}/accuracy.{{json,md,png}} in {meta['total_s']:.0f} s")
 
 

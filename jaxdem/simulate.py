@@ -45,39 +45,50 @@ def guard_ok(scene, system):
 
 
 @lru_cache(maxsize=None)
-def _compiled(scene, record_fn, chunk):
+def _compiled(scene, record_fn, chunk, batched=True):
+    """The chunk runner. Systems are stored with a leading batch axis; a single specimen
+    (batched=False) runs the plain step, since a vmap over one member still costs ~25 %."""
     step = make_step(scene)
-    vstep = jax.vmap(step)
-    vstatus = jax.vmap(partial(stability_status, scene))
-    vguard = jax.vmap(partial(guard_ok, scene))
-    vrecord = jax.vmap(record_fn) if record_fn is not None else None
+    status = partial(stability_status, scene)
+    guard = partial(guard_ok, scene)
+    if batched:
+        step, status, guard = jax.vmap(step), jax.vmap(status), jax.vmap(guard)
+        record = jax.vmap(record_fn) if record_fn is not None else None
+    else:
+        record = record_fn
 
     @jax.jit
     def run(systems, n):
-        batch = systems.dt.shape[0]
+        if not batched:
+            systems = jax.tree_util.tree_map(lambda a: a[0], systems)
         buf = None
-        if vrecord is not None:
-            shapes = jax.eval_shape(vrecord, systems)
+        if record is not None:
+            shapes = jax.eval_shape(record, systems)
             buf = jax.tree_util.tree_map(lambda s: jnp.zeros((chunk,) + s.shape, s.dtype), shapes)
-        code0 = jnp.zeros((batch,), jnp.int32)
-        body0 = jnp.full((batch,), -1, jnp.int32)
+        code0 = jnp.zeros(systems.dt.shape, jnp.int32)
+        body0 = jnp.full(systems.dt.shape, -1, jnp.int32)
 
         def cond(c):
             i, s, code, _, _ = c
-            return (i < n) & jnp.all(code == OK) & jnp.all(vguard(s))
+            return (i < n) & jnp.all(code == OK) & jnp.all(guard(s))
 
         def body(c):
             i, s, _, _, buf = c
-            s, crossed = vstep(s)
-            code, bd = vstatus(s, crossed)
+            s, crossed = step(s)
+            code, bd = status(s, crossed)
             if buf is not None:
-                rec = vrecord(s)
+                rec = record(s)
                 buf = jax.tree_util.tree_map(lambda b, r: b.at[i].set(r), buf, rec)
             return i + 1, s, code, bd, buf
 
         i, s, code, bd, buf = jax.lax.while_loop(cond, body, (jnp.zeros((), jnp.int32), systems,
                                                                code0, body0, buf))
-        return i, s, code, bd, vguard(s), buf
+        ok = guard(s)
+        if not batched:
+            s, code, bd, ok = jax.tree_util.tree_map(lambda a: a[None], (s, code, bd, ok))
+            if buf is not None:
+                buf = jax.tree_util.tree_map(lambda a: a[:, None], buf)
+        return i, s, code, bd, ok, buf
 
     init = jax.jit(jax.vmap(partial(initialize, scene)))
     again = jax.jit(jax.vmap(partial(refresh, scene)))
@@ -108,7 +119,7 @@ class Simulation:
     def __init__(self, scene, system, batched=False, record=None, chunk=256,
                  capacity_multiplier=1.5):
         self.scene, self.batched, self.record, self.chunk = scene, batched, record, int(chunk)
-        self._run, self._init, self._refresh = _compiled(scene, record, self.chunk)
+        self._run, self._init, self._refresh = _compiled(scene, record, self.chunk, batched)
         systems = _batched(system, batched)
         group = np.asarray(systems.bodies.group[0])
         bonded = [np.asarray(bl.idx[0]) for bl in systems.bonds]
@@ -120,18 +131,20 @@ class Simulation:
                       for k in range(systems.dt.shape[0]))
             in_groups = np.isin(group, inter.groups)
             needs_mask = not (in_groups.all() and inter.groups[0] == inter.groups[1])
+            extra = float(np.max(np.asarray(params.rupture))) if inter.wet else 0.0
             self.finders.append(PairFinder(scene.domain_lo, scene.domain_hi, cut, scene.skin,
                                            group if needs_mask else None, inter.groups,
                                            capacity_multiplier, exclude=bonded,
-                                           n_bodies=len(group)))
-        xs = systems.bodies.position
+                                           n_bodies=len(group), reach_extra=extra))
+        xs, rs = systems.bodies.position, systems.bodies.radius
         self.nbrs = [f.allocate(xs) for f in self.finders]
+        idxs = [f.compact(xs, rs, nb.idx, grow=True)[0] for f, nb in zip(self.finders, self.nbrs)]
         self.rebuilds, self.reallocations = 0, 0
-        pairs = tuple(PairList(nb.idx, _blank_history(nb.idx, xs.dtype)) for nb in self.nbrs)
+        pairs = tuple(PairList(idx, _blank_history(idx, xs.dtype)) for idx in idxs)
         remap = _remapper(xs.shape[1])
         # keep any history the caller supplied (e.g. a loaded material)
-        pairs = tuple(remap(old, nb.idx) if old.idx.shape[-1] else new
-                      for old, nb, new in zip(systems.pairs, self.nbrs, pairs))
+        pairs = tuple(remap(old, idx) if old.idx.shape[-1] else new
+                      for old, idx, new in zip(systems.pairs, idxs, pairs))
         systems = systems.replace(pairs=pairs, x_ref=xs)
         self.systems = self._init(systems) if not int(systems.step[0]) else systems
 
@@ -140,13 +153,18 @@ class Simulation:
         xs = self.systems.bodies.position
         remap = _remapper(xs.shape[1])
         pairs = []
+        rs = self.systems.bodies.radius
         for k, f in enumerate(self.finders):
             new, overflow = f.rebuild(xs, self.nbrs[k])
-            if overflow:
+            if overflow:        # jax-md's candidate buffer: reallocate it, never truncate
                 new = f.allocate(xs)
                 self.reallocations += 1
             self.nbrs[k] = new
-            pairs.append(remap(self.systems.pairs[k], new.idx))
+            idx, overflow = f.compact(xs, rs, new.idx)
+            if overflow:        # our pair capacity: grow it
+                idx, _ = f.compact(xs, rs, new.idx, grow=True)
+                self.reallocations += 1
+            pairs.append(remap(self.systems.pairs[k], idx))
         self.systems = self.systems.replace(pairs=tuple(pairs), x_ref=xs)
         self.rebuilds += 1
 

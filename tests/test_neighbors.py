@@ -34,10 +34,12 @@ def test_pairs_match_brute_force_through_motion_and_overflow():
     x = s.bodies.position
     loose = s.replace(bodies=s.bodies.replace(position=x * 1.3), x_ref=x * 1.3)
     sim = Simulation(sc, loose, capacity_multiplier=1.0)
-    small = sim.nbrs[0].idx.shape[-1]
+    small = sim.nbrs[0].idx.shape[-1], sim.finders[0].capacity
     sim.systems = sim.systems.replace(bodies=sim.systems.bodies.replace(position=x[None]))
     sim.rebuild()
-    assert sim.reallocations == 1 and sim.nbrs[0].idx.shape[-1] > small
+    # both the jax-md candidate buffer and our pair list overflowed and were regrown
+    assert sim.reallocations == 2
+    assert sim.nbrs[0].idx.shape[-1] > small[0] and sim.finders[0].capacity > small[1]
     sim.apply(lambda s: s)
     got, ref = _contacts(sim)
     assert len(ref) > 300 and got == ref

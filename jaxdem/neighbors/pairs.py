@@ -107,6 +107,30 @@ def _partner_table(pairs, n):
     return jnp.asarray(table)
 
 
+def _keep(x, r, cand, skin, extra):
+    n = x.shape[0]
+    i, j = cand[0], cand[1]
+    valid = (i < n) & (j < n)
+    ic, jc = jnp.clip(i, 0, n - 1), jnp.clip(j, 0, n - 1)
+    reach = r[ic] + r[jc] + extra * jnp.minimum(r[ic], r[jc]) + skin
+    return valid & (jnp.sum((x[jc] - x[ic]) ** 2, -1) < reach**2)
+
+
+@partial(jax.jit, static_argnums=(3, 4))
+@partial(jax.vmap, in_axes=(0, 0, 0, None, None))
+def _count_pairs(x, r, cand, skin, extra):
+    return jnp.sum(_keep(x, r, cand, skin, extra))
+
+
+@partial(jax.jit, static_argnums=(3, 4, 5))
+@partial(jax.vmap, in_axes=(0, 0, 0, None, None, None))
+def _compact_pairs(x, r, cand, skin, extra, capacity):
+    keep = _keep(x, r, cand, skin, extra)
+    slot = jnp.where(keep, jnp.cumsum(keep) - 1, capacity)
+    out = jnp.full((2, capacity), x.shape[0], jnp.int32)
+    return out.at[:, slot].set(cand.astype(jnp.int32), mode="drop")
+
+
 class PairFinder:
     """Host-side wrapper of one jax-md OrderedSparse neighbor list.
 
@@ -116,10 +140,14 @@ class PairFinder:
     """
 
     def __init__(self, domain_lo, domain_hi, r_cutoff, skin, group=None, groups=(0, 0),
-                 capacity_multiplier=1.5, exclude=None, n_bodies=None):
+                 capacity_multiplier=1.5, exclude=None, n_bodies=None, reach_extra=0.0):
         """group/groups: keep only pairs between bodies of these two groups. exclude: (2, B)
         pairs that must never appear (bonded pairs: they interact through their bond);
-        it needs n_bodies."""
+        it needs n_bodies. reach_extra c: a pair interacts out to R_i + R_j + c min(R_i, R_j)
+        (the rupture range of wet bridges); jax-md's single cutoff must cover the largest."""
+        self.capacity_multiplier = float(capacity_multiplier)
+        self.reach_extra = float(reach_extra)
+        self.capacity = None
         from jax_md import partition, space  # heavy import, only where lists are built
 
         self.lo = np.asarray(domain_lo, float)
@@ -180,3 +208,18 @@ class PairFinder:
         """Rebuild at the current capacity; returns (nbrs, overflowed)."""
         new = self._rebuild(self.shift(xs), nbrs)
         return new, bool(np.any(np.asarray(new.did_buffer_overflow)))
+
+    def compact(self, xs, rs, cand, grow=False):
+        """Keep the candidates that can interact before the next rebuild (centre distance
+        < R_i + R_j + reach + skin: jax-md's cutoff is the largest such sum, so for a
+        polydisperse packing most of its candidates never can) in a list of our own
+        capacity. Returns (idx (B, 2, capacity), overflowed); grow=True first sizes the
+        capacity to the count times the capacity multiplier."""
+        counts = np.asarray(_count_pairs(xs, rs, cand, self.skin, self.reach_extra))
+        need = int(counts.max(initial=0))
+        if grow or self.capacity is None or need > self.capacity:
+            if not grow and self.capacity is not None:
+                return None, True
+            self.capacity = max(int(np.ceil(need * self.capacity_multiplier)) + 8, 8)
+        idx = _compact_pairs(xs, rs, cand, self.skin, self.reach_extra, self.capacity)
+        return idx, False
