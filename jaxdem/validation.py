@@ -84,3 +84,13 @@ def check_shape(name, value, shape):
     if a.shape != tuple(shape):
         raise ConfigError(f"{name} must have shape {tuple(shape)}; got {a.shape}")
     return a
+
+
+def dataclass_from_dict(cls, d, what="config"):
+    """cls(**d) for a frozen config dataclass; unknown keys raise ConfigError naming them."""
+    import dataclasses
+    names = {f.name for f in dataclasses.fields(cls)}
+    bad = set(d) - names
+    if bad:
+        raise ConfigError(f"unknown {what} fields {sorted(bad)}; valid: {sorted(names)}")
+    return cls(**d)

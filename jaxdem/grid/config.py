@@ -127,11 +127,7 @@ class GridSetConfig:
     @classmethod
     def from_dict(cls, d):
         """Build from a flat mapping (TOML table); unknown keys raise ConfigError."""
-        names = {f.name for f in dataclasses.fields(cls)}
-        bad = set(d) - names
-        if bad:
-            raise V.ConfigError(f"unknown grid-set fields {sorted(bad)}; valid: {sorted(names)}")
-        return cls(**d)
+        return V.dataclass_from_dict(cls, d, "grid-set")
 
     def replace(self, **kw):
         return dataclasses.replace(self, **kw)

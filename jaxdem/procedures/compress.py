@@ -61,11 +61,7 @@ class CompressConfig:
 
     @classmethod
     def from_dict(cls, d):
-        names = {f.name for f in dataclasses.fields(cls)}
-        bad = set(d) - names
-        if bad:
-            raise V.ConfigError(f"unknown config fields {sorted(bad)}; valid: {sorted(names)}")
-        return cls(**d)
+        return V.dataclass_from_dict(cls, d, "compress")
 
 
 def _record(s):
@@ -105,10 +101,13 @@ def run(cfg: CompressConfig, out_dir=None, progress=True):
         if done >= cfg.max_steps:
             raise RuntimeError(f"compression did not reach porosity {cfg.target_porosity} "
                                f"within max_steps={cfg.max_steps}")
-        rec = sim.run(1000, progress=False)
+        # stop the walls on time: the remaining travel in steps of the current dt
+        left = (t_move - float(sim.system.time)) / float(sim.system.dt)
+        k = int(max(1, min(1000, np.ceil(left))))
+        rec = sim.run(k, progress=False)
         hist.append(rec)
-        done += 1000
-        if progress:
+        done += k
+        if progress and (done % 2000 < k or float(sim.system.time) >= t_move):
             p, n = measure(sim.system)
             print(f"step {done:7d}  t={float(sim.system.time):.4f}s  pressure={p/1e3:9.2f} kPa  "
                   f"porosity={n:.4f}", flush=True)

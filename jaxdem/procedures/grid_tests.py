@@ -84,11 +84,7 @@ def load_test_setup(path, test):
     tests = raw.get("tests", {})
     common = {k: v for k, v in tests.items() if not isinstance(v, dict)}
     common.update(tests.get(test, {}))
-    names = {f.name for f in dataclasses.fields(GridTestConfig)}
-    bad = set(common) - names
-    if bad:
-        raise V.ConfigError(f"[tests] in {path}: unknown fields {sorted(bad)}; valid: {sorted(names)}")
-    return grid_cfg, GridTestConfig(**common)
+    return grid_cfg, V.dataclass_from_dict(GridTestConfig, common, f"[tests] in {path}:")
 
 
 # -- scene --------------------------------------------------------------------------------
@@ -324,11 +320,7 @@ def write_figures(out, grid, sim, out_dir):
         ax.set_xlabel("extension (%)")
         ax.set_ylabel("force (N)")
         ax.set_title(f"{out['test'].upper()}: {out['force_at_1pct_N']:.1f} N at 1 %")
-        p = os.path.join(out_dir, f"{out['test']}_curve.png")
-        fig.tight_layout()
-        fig.savefig(p, dpi=120)
-        plt.close(fig)
-        paths.append(p)
+        paths.append(_save(fig, os.path.join(out_dir, f"{out['test']}_curve.png")))
     x0 = np.asarray(grid.position)
     x1 = np.asarray(sim.system.bodies.position)
     disp = np.linalg.norm(x1 - x0, axis=1)
@@ -340,9 +332,13 @@ def write_figures(out, grid, sim, out_dir):
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_title(f"{out['test'].upper()}: deformed grid")
-    p = os.path.join(out_dir, f"{out['test']}_grid.png")
-    fig.tight_layout()
-    fig.savefig(p, dpi=120)
-    plt.close(fig)
-    paths.append(p)
+    paths.append(_save(fig, os.path.join(out_dir, f"{out['test']}_grid.png")))
     return paths
+
+
+def _save(fig, path):
+    import matplotlib.pyplot as plt
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
