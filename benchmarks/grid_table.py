@@ -30,7 +30,7 @@ ROWS = [
     ("SRT SS20 PB: F at 1 %", "ss20_pb", "srt", "srt", "centre", {}, "force_at_1pct_N", 127.0, "N"),
     ("SRT SS20 beamed: F at 1 %", "ss20_beam", None, "srt", "centre", {}, "force_at_1pct_N", 127.0, "N"),
     ("SRT SS20 beamed: F at 1 %", "ss20_beam", None, "srt", "radii", {}, "force_at_1pct_N", 127.0, "N"),
-    ("SRT SS20 beamed, half the pull rate (quasi-static check)", "ss20_beam", None, "srt", "centre", {"velocity": 0.025}, "force_at_1pct_N", 127.0, "N"),
+    ("SRT SS20 beamed, half the pull rate (quasi-static check)", "ss20_beam", None, "srt", "centre", {"velocity": 0.05}, "force_at_1pct_N", 127.0, "N"),
     ("SRT SS20 beamed D_m 1.5: F at 1 %", "ss20_beam", "srt_dm15", "srt", "centre", {}, "force_at_1pct_N", 127.0, "N"),
     ("SRT TX160: stiffness", "tx160_beam", None, "srt", "centre", {}, "stiffness_N_per_m", 1.05e5, "N/m"),
     ("SRT TX160: stiffness", "tx160_beam", None, "srt", "radii", {}, "stiffness_N_per_m", 1.05e5, "N/m"),

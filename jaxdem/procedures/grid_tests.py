@@ -51,7 +51,7 @@ class GridTestConfig:
     equilibrium: average-ratio limit for ASM; beam_length: 'centre' (centre distance) or
     'radii' (R1 + R2) [PROP, physics.md §4]; samples: points on the recorded curve.
     """
-    velocity: float = 0.05
+    velocity: float = 0.1
     max_strain: float = 0.012
     asm_force: float = 5.9
     asm_radius: float = 0.0127
