@@ -552,8 +552,11 @@ def write_markdown(path, meta, cf, impact_ref, impact_rows, comp_info, comp_ref,
                  f"{d['staggered_kick']:.2e} |")
     if eng.get(0.05) and eng.get(0.025):
         ratio = eng[0.05] / max(eng[0.025], 1e-300)
-        L += ["", f"Measured |de| falls by {ratio:.1f}x from safety 0.05 to 0.025 "
-              f"({'about 2x: first order, the dt_n kick' if ratio < 3 else 'about 4x or more: second order, the staggered kick'}). "
+        L += ["", f"Measured |de|: {eng[0.05]:.1e} at safety 0.05, {eng[0.025]:.1e} at 0.025 "
+              f"(ratio {ratio:.3g}; about 2 would mean first order, the dt_n kick; 4 or more "
+              f"second order, the staggered kick: "
+              f"{'first order' if ratio < 3 else 'second order'} here. Single ratios are noisy: "
+              f"the phase of contact entry within a step varies with dt). "
               f"For comparison the fixed step dt = 1e-6 s (like safety 0.1) gives |de| "
               f"{_g(fixed.get(1e-6), '{:.1e}')}."]
     L += ["", "Plot: `accuracy.png` (error against run time, log-log)."]

@@ -203,8 +203,10 @@ class Simulation:
             if not np.asarray(guard).all():
                 if i == 0 and fresh:
                     m = int(np.argmin(np.asarray(guard)))
+                    v = np.linalg.norm(np.asarray(s.bodies.velocity[m]), axis=-1)
                     raise InstabilityError(STATUS_TEXT[TOO_FAST], TOO_FAST,
-                                           int(np.asarray(s.step)[m]), -1, m if self.batched else None)
+                                           int(np.asarray(s.step)[m]), int(np.argmax(v)),
+                                           m if self.batched else None)
                 self.rebuild()
                 fresh = True
             else:

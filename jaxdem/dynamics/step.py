@@ -39,7 +39,7 @@ def _resultants(system, sums, b):
 def _next_dt(scene, system, b, stiffness):
     if scene.timestep.mode == "fixed":
         return system.dt
-    return auto_timestep(scene.timestep, b, stiffness, _wall_speed(system.walls))
+    return auto_timestep(scene.timestep, b, stiffness, _wall_speed(system.walls), scene.skin)
 
 
 def initialize(scene, system):

@@ -4,7 +4,8 @@ Per body: dt_i = min(sqrt(m_i / sum k_tran), sqrt(I_i / sum k_rot)) with the tan
 stiffnesses of the contacts acting on it (Hertz: 1.5 h_n delta^1/2 and k_s); dt =
 safety * min_i dt_i. Bodies with every dof fixed do not count. A kinematic bound keeps a
 body from moving more than `kinematic` * R_min in one step, by its velocity
-(dt <= k R_min / v_max) or by its acceleration from rest (dt <= sqrt(k R_min / a_max)).
+(dt <= k R_min / v_max) or by its acceleration from rest (dt <= sqrt(k R_min / a_max)),
+and no body crosses more than a quarter of the neighbor skin per step.
 """
 from __future__ import annotations
 
@@ -20,7 +21,7 @@ def stiffness_timestep(bodies, stiffness):
     return jnp.minimum(jnp.min(dt_t), jnp.min(dt_r))
 
 
-def auto_timestep(policy, bodies, stiffness, wall_speed=0.0):
+def auto_timestep(policy, bodies, stiffness, wall_speed=0.0, skin=None):
     dt = policy.safety * stiffness_timestep(bodies, stiffness)
     free = ~jnp.all(bodies.fixed[:, :3], axis=1)
     vmax = jnp.max(jnp.linalg.norm(bodies.velocity, axis=-1)) + wall_speed
@@ -29,4 +30,7 @@ def auto_timestep(policy, bodies, stiffness, wall_speed=0.0):
     dt_v = jnp.where(vmax > 0, reach / jnp.where(vmax > 0, vmax, 1.0), policy.dt_max)
     dt_a = jnp.where(amax > 0, jnp.sqrt(reach / jnp.where(amax > 0, amax, 1.0)), policy.dt_max)
     dt = jnp.minimum(jnp.minimum(dt, jnp.minimum(dt_v, dt_a)), policy.dt_max)
+    if skin is not None:    # no body crosses more than a quarter of the skin in one step
+        vb = jnp.max(jnp.linalg.norm(bodies.velocity, axis=-1))
+        dt = jnp.minimum(dt, jnp.where(vb > 0, 0.25 * skin / jnp.where(vb > 0, vb, 1.0), dt))
     return dt.astype(bodies.mass.dtype)
