@@ -145,7 +145,8 @@ class System:
     x_ref (N,3): positions when the pair lists were built. stiffness (N,2): per-body sum
     of translational / rotational contact stiffness from the last force evaluation; load
     (N,) the sum of contact force magnitudes on each body (for the equilibrium ratio).
-    strain: stored contact energy at the current positions. dt: the next step; dt_prev:
+    strain: stored contact energy at the current positions; bond_strain: its part in bonds
+    (the grid strain energy E_g). dt: the next step; dt_prev:
     the last one (the velocity kick spans their mean).
     """
     bodies: Spheres
@@ -160,6 +161,7 @@ class System:
     stiffness: jax.Array
     load: jax.Array
     strain: jax.Array
+    bond_strain: jax.Array
     gravity: jax.Array
     dt: jax.Array
     dt_prev: jax.Array
@@ -235,7 +237,7 @@ def make_system(scene: Scene, bodies: Spheres, walls: Walls | None = None, param
                   plane_history=_wall_history(n, walls.n_planes, dtype),
                   cyl_history=_wall_history(n, walls.n_cylinders, dtype),
                   x_ref=bodies.position, stiffness=jnp.zeros((n, 2), dtype),
-                  load=jnp.zeros((n,), dtype), strain=zero,
+                  load=jnp.zeros((n,), dtype), strain=zero, bond_strain=zero,
                   gravity=jnp.asarray(gravity, dtype), dt=jnp.asarray(dt, dtype),
                   dt_prev=jnp.asarray(dt, dtype), time=zero,
                   step=jnp.zeros((), jnp.int32),

@@ -110,3 +110,31 @@ def test_hdf5_roundtrip_is_bit_exact_and_resume_continues(tmp_path):
     resumed.run(200)
     d = np.abs(np.asarray(sim.system.bodies.position) - np.asarray(resumed.system.bodies.position))
     assert d.max() < 1e-12
+
+
+def test_walls_carry_the_linear_ball_facet_law_and_report_stress():
+    """A ball pushed by a constant force onto a plane, and one onto the inside of a cylinder,
+    settles at delta = F / k_n with k_n = pi R E* (ball-facet deformability, physics.md §2);
+    the wall reports the force and its stress = force / wall area (tension positive)."""
+    from jaxdem.bodies import cylinder_vessel
+    r, f, emod = 5e-3, 20.0, 5e8
+    kn = np.pi * r * emod
+    walls = cylinder_vessel([0, 0, 0], 0.03, 0.04, emod=emod)
+    # ball 0 pressed onto the bottom platen (-z), ball 1 onto the cylinder (+x)
+    x = [[0.0, 0, -0.02 + r], [0.03 - r, 0, 0]]
+    b = make_spheres(x, r, damping=0.7, applied_force=[[0, 0, -f], [f, 0, 0]])
+    sc = Scene((), (-0.05,) * 3, (0.05,) * 3, skin=1e-3, local_damping=True)
+    s = make_system(sc, b, walls)
+    sim = Simulation(sc, s)
+    sim.run(20000)
+    out = sim.system
+    pos = np.asarray(out.bodies.position)
+    assert (-0.02 + r) - pos[0, 2] == pytest.approx(f / kn, rel=1e-6)
+    assert pos[1, 0] - (0.03 - r) == pytest.approx(f / kn, rel=1e-6)
+    w = out.walls
+    assert float(w.plane_force[0, 2]) == pytest.approx(-f, rel=1e-6)       # pushed down
+    assert float(w.plane_stress()[0]) == pytest.approx(-f / float(4 * w.half_u[0] * w.half_v[0]), rel=1e-6)
+    assert float(w.cyl_radial[0]) == pytest.approx(f, rel=1e-6)
+    area = 2 * np.pi * 0.03 * 2 * float(w.half_height[0])
+    assert float(w.cylinder_stress()[0]) == pytest.approx(-f / area, rel=1e-6)
+    assert float(w.plane_kn[0]) == pytest.approx(kn, rel=1e-12)

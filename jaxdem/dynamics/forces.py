@@ -21,7 +21,8 @@ from jaxdem.tree import pytree
 class ContactSums:
     """Per-body force (N,3), moment (N,3), stiffness (N,2) [translational, rotational], load
     (N,) sum of contact force magnitudes; and scalars: strain energy, slip and damping
-    dissipation, moisture work of this step."""
+    dissipation, moisture work of this step; bond_strain, the part of strain stored in
+    bonds (the grid strain energy E_g, FISH gd_Estr)."""
     force: jax.Array
     moment: jax.Array
     stiffness: jax.Array
@@ -30,12 +31,13 @@ class ContactSums:
     slip: jax.Array
     damping: jax.Array
     moisture: jax.Array
+    bond_strain: jax.Array
 
     @staticmethod
     def zeros(n, dtype):
         z = jnp.zeros((), dtype)
         return ContactSums(jnp.zeros((n, 3), dtype), jnp.zeros((n, 3), dtype),
-                           jnp.zeros((n, 2), dtype), jnp.zeros((n,), dtype), z, z, z, z)
+                           jnp.zeros((n, 2), dtype), jnp.zeros((n,), dtype), z, z, z, z, z)
 
     def __add__(self, o):
         return jax.tree_util.tree_map(jnp.add, self, o)
@@ -72,7 +74,7 @@ def _pair_contacts(inter, params, plist: PairList, b, dt, near_gap, estimate=Tru
                                  k_r2)
     sums = ContactSums(f, m, stiff, load, jnp.sum(res.strain),
                        jnp.sum(res.slip), jnp.sum(res.damping),
-                       jnp.sum(res.moisture_power) * dt)
+                       jnp.sum(res.moisture_power) * dt, jnp.zeros_like(jnp.sum(res.strain)))
     return sums, PairList(plist.idx, res.history), res
 
 
@@ -103,7 +105,8 @@ def _bond_contacts(inter, params, blist, b, dt):
                                  k_t, k_rot + ks * jnp.sum(g.arm1**2, -1),
                                  k_rot + ks * jnp.sum(g.arm2**2, -1))
     z = jnp.zeros((), f.dtype)
-    return ContactSums(f, m, stiff, load, jnp.sum(strain), z, z, z), blist.replace(state=state)
+    e = jnp.sum(strain)
+    return ContactSums(f, m, stiff, load, e, z, z, z, e), blist.replace(state=state)
 
 
 def _plane_geometry(b, w):
@@ -164,7 +167,7 @@ def _wall_sums(res, geom, dt):
                        jnp.stack([jnp.sum(k_t, 1), jnp.sum(k_r, 1)], -1),
                        jnp.sum(safe_norm(f), 1), jnp.sum(res.strain),
                        jnp.sum(res.slip), jnp.zeros_like(jnp.sum(res.slip)),
-                       jnp.zeros_like(jnp.sum(res.slip)))
+                       jnp.zeros_like(jnp.sum(res.slip)), jnp.zeros_like(jnp.sum(res.slip)))
 
 
 def evaluate_contacts(scene, system, dt):

@@ -50,7 +50,7 @@ def initialize(scene, system):
     e = system.energy.replace(kinetic=ke, strain=sums.strain, initial=ke + sums.strain,
                               exchanged=ke + sums.strain)
     system = system.replace(bodies=b, strain=sums.strain, stiffness=sums.stiffness,
-                            load=sums.load, energy=e)
+                            load=sums.load, bond_strain=sums.bond_strain, energy=e)
     dt = _next_dt(scene, system, b, sums.stiffness)
     return system.replace(dt=dt, dt_prev=dt)
 
@@ -66,7 +66,7 @@ def refresh(scene, system):
     e = e.replace(initial=e.initial + jump, exchanged=e.exchanged + jnp.abs(jump),
                   strain=sums.strain)
     system = system.replace(bodies=b, strain=sums.strain, stiffness=sums.stiffness,
-                            load=sums.load, energy=e)
+                            load=sums.load, bond_strain=sums.bond_strain, energy=e)
     dt = _next_dt(scene, system, b, sums.stiffness)
     return system.replace(dt=dt, dt_prev=dt)     # the forces changed: restart the stagger
 
@@ -98,6 +98,7 @@ def make_step(scene):
                       moisture=e.moisture + sums.moisture,
                       exchanged=e.exchanged + jnp.abs(w_in) + jnp.abs(sums.moisture))
         out = moved.replace(bodies=b, strain=sums.strain, stiffness=sums.stiffness, load=sums.load,
+                            bond_strain=sums.bond_strain,
                             time=system.time + dt, step=system.step + 1, energy=e, dt_prev=dt)
         return out.replace(dt=_next_dt(scene, out, b, sums.stiffness)), crossed
     return step

@@ -298,7 +298,7 @@ def run_grid_test(path, test, out_dir=None, **overrides):
     out, sim = RUNNERS[test](grid, tcfg, dtype)
     out.update(config=str(path), grid_kind=int(grid_cfg.kind), n_balls=grid.n_balls,
                n_bonds=grid.n_bonds, beam_length=tcfg.beam_length, steps_total=int(sim.system.step),
-               grid_strain_energy_J=float(sim.system.strain), run_time_s=time.time() - t0,
+               grid_strain_energy_J=float(sim.system.bond_strain), run_time_s=time.time() - t0,
                setup=dataclasses.asdict(tcfg))
     if out_dir:
         os.makedirs(out_dir, exist_ok=True)
