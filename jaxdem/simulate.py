@@ -8,6 +8,7 @@ differentiable path: a `lax.scan` over a fixed pair list.
 """
 from __future__ import annotations
 
+import copy
 import sys
 import time
 from functools import lru_cache, partial
@@ -105,6 +106,22 @@ def _remapper(n_bodies):
     return jax.jit(jax.vmap(partial(remap_history, n_bodies=n_bodies)))
 
 
+_FINDERS = {}
+
+
+def _finder(lo, hi, cut, skin, group, groups, multiplier, exclude, n, extra):
+    """A PairFinder for these settings, its compiled rebuild shared with earlier Simulations
+    of the same scene (building one costs seconds of compilation); the capacity is own."""
+    key = (tuple(lo), tuple(hi), cut, skin, None if group is None else group.tobytes(),
+           tuple(groups), multiplier, None if exclude is None else exclude.tobytes(), n, extra)
+    if key not in _FINDERS:
+        _FINDERS[key] = PairFinder(lo, hi, cut, skin, group, groups, multiplier, exclude=exclude,
+                                   n_bodies=n, reach_extra=extra)
+    f = copy.copy(_FINDERS[key])
+    f.capacity = None
+    return f
+
+
 def _batched(tree, batched):
     return tree if batched else jax.tree_util.tree_map(lambda a: a[None], tree)
 
@@ -132,10 +149,9 @@ class Simulation:
             in_groups = np.isin(group, inter.groups)
             needs_mask = not (in_groups.all() and inter.groups[0] == inter.groups[1])
             extra = float(np.max(np.asarray(params.rupture))) if inter.wet else 0.0
-            self.finders.append(PairFinder(scene.domain_lo, scene.domain_hi, cut, scene.skin,
-                                           group if needs_mask else None, inter.groups,
-                                           capacity_multiplier, exclude=bonded,
-                                           n_bodies=len(group), reach_extra=extra))
+            self.finders.append(_finder(scene.domain_lo, scene.domain_hi, cut, scene.skin,
+                                        group if needs_mask else None, inter.groups,
+                                        capacity_multiplier, bonded, len(group), extra))
         xs, rs = systems.bodies.position, systems.bodies.radius
         self.nbrs = [f.allocate(xs) for f in self.finders]
         idxs = [f.compact(xs, rs, nb.idx, grow=True)[0] for f, nb in zip(self.finders, self.nbrs)]
