@@ -36,6 +36,7 @@ jax.config.update("jax_enable_x64", True)
 
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
+from bench_common import run_header  # noqa: E402  (benchmarks/ is the script's folder)
 
 from jaxdem.bodies import make_spheres  # noqa: E402
 from jaxdem.procedures.compress import CompressConfig, build  # noqa: E402
@@ -467,11 +468,7 @@ def _g(x, f="{:.3g}"):
 def write_markdown(path, meta, cf, impact_ref, impact_rows, comp_info, comp_ref, comp_rows,
                    diag):
     L = ["# Accuracy against run time", "",
-         f"Machine: {meta['machine']}; jax {meta['jax']}; git {meta['git_head']}"
-         + (f" with uncommitted engine changes in {', '.join(meta['engine_files_modified'])}"
-            if meta["engine_files_modified"] else "")
-         + f"; 1-min load average before / after {meta['load_before']} / {meta['load_after']} "
-         f"(other jobs shared the 2 cores when above ~1); total script time {meta['total_s']:.0f} s. "
+         run_header(meta) +
          "Run time = wall clock of the time loop only (compilation excluded, listed separately "
          "in the JSON). Command: `PYTHONPATH=. .venv/bin/python benchmarks/accuracy.py`.", "",
          "## (a) Head-on Hertz impact, two spheres R = 5 mm, E = 29 GPa, nu = 0.15, "

@@ -34,6 +34,7 @@ import accuracy as A  # noqa: E402  (sets jax_enable_x64, puts the repo root on 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
+from bench_common import run_header  # noqa: E402  (benchmarks/ is the script's folder)
 
 from jaxdem.bodies import box_walls, make_spheres  # noqa: E402
 from jaxdem.procedures.moisture import make_wet  # noqa: E402
@@ -346,11 +347,7 @@ def _fmt(r):
 
 def write_markdown(path, rows, meta):
     L = ["# Stiff and extreme cases with the automatic timestep", "",
-         f"Machine: {meta['machine']}; jax {meta['jax']}; git {meta['git_head']}"
-         + (f" with uncommitted engine changes in {', '.join(meta['engine_files_modified'])}"
-            if meta["engine_files_modified"] else "")
-         + f"; 1-min load average before / after {meta['load_before']} / {meta['load_after']} "
-         f"(other jobs shared the 2 cores when above ~1); total script time {meta['total_s']:.0f} s. "
+         run_header(meta) +
          f"Auto timestep, safety {SAFETY}, kinematic 0.02, dt_max 1e-4 s. Command: "
          "`PYTHONPATH=. .venv/bin/python benchmarks/stiff_cases.py`.", "",
          "Stable = no InstabilityError. Balance = |energy balance| / energy available "

@@ -1,0 +1,10 @@
+"""Shared pieces of the benchmark scripts."""
+
+
+def run_header(meta):
+    """The line every results file opens with: machine, versions, commit, load, run time."""
+    return (f"Machine: {meta['machine']}; jax {meta['jax']}; git {meta['git_head']}"
+            + (f" with uncommitted engine changes in {', '.join(meta['engine_files_modified'])}"
+               if meta["engine_files_modified"] else "")
+            + f"; 1-min load average before / after {meta['load_before']} / {meta['load_after']} "
+            f"(other jobs shared the 2 cores when above ~1); total script time {meta['total_s']:.0f} s. ")
