@@ -64,9 +64,26 @@ class CompressConfig:
         return V.dataclass_from_dict(cls, d, "compress")
 
 
+def _box_state(point, force, normal, solid_volume, xp):
+    """(pressure Pa, box porosity) of the six-wall box: mean normal wall force over the
+    *current* face areas (the walls themselves are 1.2x oversize) and the box volume.
+    xp is numpy or jax.numpy, so the recorder and the host report share one definition."""
+    ext = point[1::2] - point[0::2]
+    length = xp.abs(xp.stack([ext[0, 0], ext[1, 1], ext[2, 2]]))
+    fn = -xp.sum(force * normal, -1)
+    faces = xp.stack([length[1] * length[2], length[2] * length[0], length[0] * length[1]])
+    areas = xp.repeat(faces, 2)
+    return xp.mean(fn / areas), 1.0 - solid_volume / xp.prod(length)
+
+
+def _solid_volume(bodies):
+    return jnp.sum(4.0 / 3.0 * jnp.pi * bodies.radius**3)
+
+
 def _record(s):
-    return dict(time=s.time, stress=s.walls.plane_stress(), point=s.walls.point,
-                kinetic=s.energy.kinetic)
+    p, n = _box_state(s.walls.point, s.walls.plane_force, s.walls.normal,
+                      _solid_volume(s.bodies), jnp)
+    return dict(time=s.time, pressure=p, porosity=n, kinetic=s.energy.kinetic)
 
 
 def build(cfg: CompressConfig):
@@ -93,7 +110,7 @@ def run(cfg: CompressConfig, out_dir=None, progress=True):
                                                       system.walls.point.dtype))
     system = system.replace(walls=walls)
     sim = Simulation(scene, system, record=_record, chunk=500)
-    vs = float(np.sum(np.pi / 6 * (2 * np.asarray(system.bodies.radius)) ** 3))
+    vs = float(_solid_volume(system.bodies))
     # walls move along their inward normals and stop when the cube gives the target porosity
     t_move = float(size[0] - np.cbrt(vs / (1.0 - cfg.target_porosity))) / (2.0 * v)
     hist, done = [], 0
@@ -126,18 +143,10 @@ def run(cfg: CompressConfig, out_dir=None, progress=True):
 
 
 def measure(s):
-    pts = np.asarray(s.walls.point)
-    ext = pts[1::2] - pts[0::2]
-    length = np.abs(np.array([ext[0, 0], ext[1, 1], ext[2, 2]]))
-    vs = float(np.sum(np.pi / 6 * (2 * np.asarray(s.bodies.radius)) ** 3))
-    # current face areas: the walls' nominal extents are oversize; use the box dimensions
-    f = np.asarray(s.walls.plane_force)
-    nrm = np.asarray(s.walls.normal)
-    fn = -np.sum(f * nrm, -1)
-    areas = np.array([length[1] * length[2], length[1] * length[2], length[2] * length[0],
-                      length[2] * length[0], length[0] * length[1], length[0] * length[1]])
-    p = float(np.mean(fn / areas))
-    return p, 1.0 - vs / float(np.prod(length))
+    """(pressure Pa, box porosity) of a single system, on the host."""
+    p, n = _box_state(np.asarray(s.walls.point), np.asarray(s.walls.plane_force),
+                      np.asarray(s.walls.normal), float(_solid_volume(s.bodies)), np)
+    return float(p), float(n)
 
 
 def _write(out_dir, sim, rec, summary):
@@ -156,11 +165,10 @@ def write_figure(rec, summary, out_dir):
     import matplotlib.pyplot as plt
     os.makedirs(out_dir, exist_ok=True)
     t = rec["time"]
-    p = -rec["stress"].mean(axis=1)
     fig, ax = plt.subplots(figsize=(6, 4))
-    ax.semilogy(t, np.maximum(p, 1.0) / 1e3)
+    ax.semilogy(t, np.maximum(rec["pressure"], 1.0) / 1e3)
     ax.set_xlabel("time (s)")
-    ax.set_ylabel("mean wall stress on nominal wall area (kPa)")
+    ax.set_ylabel("mean wall pressure on the current faces (kPa)")
     ax.set_title(f"{summary['n_grains']} Hertz grains: final {summary['pressure_Pa']/1e3:.0f} kPa, "
                  f"porosity {summary['porosity_box']:.3f}")
     fig.tight_layout()
