@@ -159,7 +159,7 @@ def _wall_contacts(geom, hist: PairHistory, b, emod, krat, fric, dt, near_gap):
     return jax.tree_util.tree_map(unflat, res)
 
 
-def _wall_sums(res, geom, dt):
+def _wall_sums(res, geom):
     f = res.force                                   # on the ball, (N, W, 3)
     k_t = res.stiffness_n + res.stiffness_s
     k_r = res.stiffness_s * jnp.sum(geom.arm2**2, -1)
@@ -214,7 +214,7 @@ def _planes(b, w, hist, dt, near_gap):
     res = _wall_contacts(geom, hist, b, w.plane_emod, w.plane_krat, w.plane_fric, dt, near_gap)
     kn_active = jnp.where(res.active, res.stiffness_n, 0.0)
     w = w.replace(plane_force=-jnp.sum(res.force, 0), plane_kn=jnp.sum(kn_active, 0))
-    return (w, _wall_sums(res, geom, dt), res.history, jnp.sum(res.force * v_wall),
+    return (w, _wall_sums(res, geom), res.history, jnp.sum(res.force * v_wall),
             jnp.any(crossed, 1))
 
 
@@ -225,5 +225,5 @@ def _cylinders(b, w, hist, dt, near_gap):
     w = w.replace(cyl_force=-jnp.sum(res.force, 0),
                   cyl_radial=-jnp.sum(jnp.sum(res.force * rhat, -1), 0),
                   cyl_kn=jnp.sum(kn_active, 0))
-    return (w, _wall_sums(res, geom, dt), res.history, jnp.sum(res.force * v_wall),
+    return (w, _wall_sums(res, geom), res.history, jnp.sum(res.force * v_wall),
             jnp.any(crossed, 1))

@@ -88,9 +88,8 @@ def make_step(scene):
         ke = kinetic_energy(b, v_mid, w_mid)
         moved = system.replace(bodies=b, walls=move_walls(system.walls, dt))
         moved, sums, wall_power, crossed = evaluate_contacts(scene, moved, dt)
-        ext_power = (jnp.sum((system.bodies.applied_force + b.mass[:, None] * system.gravity) * v_mid)
-                     + jnp.sum(system.bodies.applied_moment * w_mid))
-        b, _ = _resultants(moved, sums, b)
+        b, ext = _resultants(moved, sums, b)
+        ext_power = jnp.sum(ext * v_mid) + jnp.sum(b.applied_moment * w_mid)
         e = system.energy
         w_in = (wall_power + ext_power + constraint_power) * kick
         e = e.replace(kinetic=ke, strain=system.strain, slip=e.slip + sums.slip,

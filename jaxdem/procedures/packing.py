@@ -6,13 +6,6 @@ import numpy as np
 from jaxdem import validation as V
 
 
-def uniform_diameters(n, d_lo, d_hi, rng):
-    V.check_positive("d_lo", d_lo)
-    if d_hi < d_lo:
-        raise V.ConfigError(f"d_hi must be >= d_lo; got {d_hi} < {d_lo}")
-    return rng.uniform(d_lo, d_hi, n)
-
-
 def box_for_porosity(diameters, porosity, aspect=(1.0, 1.0, 1.0)):
     """Box size (3,) whose volume gives the requested porosity for these grains."""
     V.check_range("porosity", porosity, 0.0, 1.0, lo_open=True, hi_open=True)
