@@ -1,4 +1,5 @@
-"""Command line: `jaxdem compress [CONFIG] [--out DIR]`, `jaxdem grid-test CONFIG --test srt|asm|mat --out DIR`."""
+"""Command line: `jaxdem compress [CONFIG] [--out DIR]`, `jaxdem grid-test CONFIG --test srt|asm|mat --out DIR`,
+`jaxdem genesis CONFIG --out DIR [--resume] [--checkpoint-every N]`."""
 from __future__ import annotations
 
 import argparse
@@ -51,6 +52,34 @@ def cmd_grid_test(args):
     return 0
 
 
+def cmd_genesis(args):
+    import jax
+    from jaxdem.procedures.genesis import GenesisError, load_material_config, run_genesis
+    cfg = load_material_config(args.config)
+    if args.n_lim:
+        from jaxdem.procedures.genesis import with_packing
+        cfg = with_packing(cfg, n_lim=args.n_lim)
+    if cfg.precision == "float64":
+        jax.config.update("jax_enable_x64", True)
+    try:
+        summary, _ = run_genesis(cfg, args.out, progress=True, resume=args.resume,
+                                 checkpoint_every=args.checkpoint_every)
+    except GenesisError as exc:
+        print(f"jaxdem: genesis failed: {exc}", file=sys.stderr)
+        return 3
+    r = summary["report"]
+    print()
+    for key in ("n_grains", "n_grid_balls", "porosity", "coordination", "measured_mean_stress_Pa",
+                "wall_mean_stress_Pa", "grid_strain_energy_J", "steps"):
+        print(f"  {key:28s} {r[key]:.6g}")
+    for key in sorted(k for k in r if k.startswith(("contacts_", "max_force_"))):
+        print(f"  {key:28s} {r[key]:.6g}")
+    print(f"  {'run_time_s':28s} {summary['run_time_s']:.1f}")
+    print(f"  wrote {os.path.join(args.out, 'material.h5')}, summary.json, "
+          f"{', '.join(summary['figures'])}")
+    return 0
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(prog="jaxdem", description=__doc__)
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -66,6 +95,13 @@ def main(argv=None):
                    help="beam length: centre distance (default) or R1 + R2 [PROP]")
     g.add_argument("--precision", choices=("float32", "float64"), default=None)
     g.set_defaults(fn=cmd_grid_test)
+    m = sub.add_parser("genesis", help="material genesis (packing with optional grid) from a material TOML")
+    m.add_argument("config", help="material TOML, e.g. configs/materials/ag.toml")
+    m.add_argument("--out", default="runs/genesis", help="output folder")
+    m.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.h5 if present")
+    m.add_argument("--checkpoint-every", type=int, default=None, help="steps between checkpoints")
+    m.add_argument("--n-lim", type=int, default=None, help="override packing.n_lim (steps per phase)")
+    m.set_defaults(fn=cmd_genesis)
     args = p.parse_args(argv)
     from jaxdem.validation import ConfigError
     try:

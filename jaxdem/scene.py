@@ -80,7 +80,8 @@ class TimestepPolicy:
 class Scene:
     """Static description. domain_lo/hi must contain every body for the whole run; skin is
     the neighbor-list skin (m); energy_factor bounds kinetic energy by that multiple of the
-    energy that has entered the system (instability check)."""
+    energy that has entered the system (instability check); servo traces the vessel
+    controls (wall servo, calming) after each step, and the System then carries a Control."""
     interactions: Tuple[PairInteraction, ...]
     domain_lo: Tuple[float, float, float]
     domain_hi: Tuple[float, float, float]
@@ -90,6 +91,7 @@ class Scene:
     energy_factor: float = 2.0
     energy_floor: float = 1e-20
     bonds: Tuple[BondInteraction, ...] = ()
+    servo: bool = False
 
     def __post_init__(self):
         lo, hi = np.asarray(self.domain_lo, float), np.asarray(self.domain_hi, float)
@@ -147,7 +149,8 @@ class System:
     (N,) the sum of contact force magnitudes on each body (for the equilibrium ratio).
     strain: stored contact energy at the current positions; bond_strain: its part in bonds
     (the grid strain energy E_g). dt: the next step; dt_prev:
-    the last one (the velocity kick spans their mean).
+    the last one (the velocity kick spans their mean). control: the vessel's servo and
+    calming state (dynamics/control.py) in a `Scene.servo` scene, else None.
     """
     bodies: Spheres
     walls: Walls
@@ -168,6 +171,7 @@ class System:
     time: jax.Array
     step: jax.Array
     energy: Energy
+    control: object = None
 
 
 def hill_params(fric=0.4, suction=0.0, damp=0.0, rupture=2.0, dtype=jnp.float64) -> HillParams:
@@ -218,11 +222,19 @@ def check_system_inputs(scene: Scene, bodies: Spheres, walls: Walls, params):
 
 
 def make_system(scene: Scene, bodies: Spheres, walls: Walls | None = None, params=(),
-                dt=1e-6, gravity=(0.0, 0.0, 0.0), bonds=(), bond_params=()) -> System:
+                dt=1e-6, gravity=(0.0, 0.0, 0.0), bonds=(), bond_params=(), control=None) -> System:
     """Assemble a System with empty pair lists (the simulation driver fills them).
     bonds: one (2, B) int array of bonded pairs per scene bond interaction."""
     walls = no_walls(bodies.position.dtype) if walls is None else walls
     check_system_inputs(scene, bodies, walls, params)
+    if scene.servo != (control is not None):
+        raise V.ConfigError("control: a Scene with servo=True needs a Control (make_control), "
+                            "and a scene without servo takes none")
+    if control is not None:
+        from jaxdem.bodies.vessel import n_directions
+        if control.target.shape != (n_directions(walls),):
+            raise V.ConfigError(f"control: {control.target.shape[0]} servo directions for a vessel "
+                                f"with {n_directions(walls)}")
     bond_lists = check_bonds(scene, bodies, bonds, bond_params)
     bond_params = tuple(jax.tree_util.tree_map(lambda a: jnp.asarray(a, bodies.position.dtype), p)
                         for p in bond_params)
@@ -241,7 +253,7 @@ def make_system(scene: Scene, bodies: Spheres, walls: Walls | None = None, param
                   gravity=jnp.asarray(gravity, dtype), dt=jnp.asarray(dt, dtype),
                   dt_prev=jnp.asarray(dt, dtype), time=zero,
                   step=jnp.zeros((), jnp.int32),
-                  energy=Energy(zero, zero, zero, zero, zero, zero, zero, zero))
+                  energy=Energy(zero, zero, zero, zero, zero, zero, zero, zero), control=control)
 
 
 def check_bonds(scene, bodies, bonds, bond_params):

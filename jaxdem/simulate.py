@@ -141,6 +141,10 @@ class Simulation:
         group = np.asarray(systems.bodies.group[0])
         bonded = [np.asarray(bl.idx[0]) for bl in systems.bonds]
         bonded = np.concatenate(bonded, axis=1) if bonded else None
+        # group pairs that bonds join: only lists that can hold such pairs need the exclusion
+        # table (it costs a compare per candidate and partner in every rebuild)
+        bonded_groups = (set() if bonded is None else
+                         {tuple(sorted(p)) for p in zip(group[bonded[0]].tolist(), group[bonded[1]].tolist())})
         self.finders = []
         for inter, params in zip(scene.interactions, systems.params):
             cut = max(interaction_cutoff(inter, jax.tree_util.tree_map(lambda a: a[k], systems.bodies),
@@ -151,14 +155,22 @@ class Simulation:
             extra = float(np.max(np.asarray(params.rupture))) if inter.wet else 0.0
             self.finders.append(_finder(scene.domain_lo, scene.domain_hi, cut, scene.skin,
                                         group if needs_mask else None, inter.groups,
-                                        capacity_multiplier, bonded, len(group), extra))
+                                        capacity_multiplier,
+                                        bonded if tuple(sorted(inter.groups)) in bonded_groups else None,
+                                        len(group), extra))
         xs, rs = systems.bodies.position, systems.bodies.radius
         self.nbrs = [f.allocate(xs) for f in self.finders]
         idxs = [f.compact(xs, rs, nb.idx, grow=True)[0] for f, nb in zip(self.finders, self.nbrs)]
         self.rebuilds, self.reallocations = 0, 0
+        resumed = int(systems.step[0]) > 0 and all(p.idx.shape[-1] for p in systems.pairs)
+        if resumed:
+            # a saved run (checkpoint, material): its lists and x_ref are still valid, and
+            # keeping them (not a fresh list in another order) makes the resumed run bit-exact
+            self.systems = systems
+            return
         pairs = tuple(PairList(idx, _blank_history(idx, xs.dtype)) for idx in idxs)
         remap = _remapper(xs.shape[1])
-        # keep any history the caller supplied (e.g. a loaded material)
+        # keep any history the caller supplied
         pairs = tuple(remap(old, idx) if old.idx.shape[-1] else new
                       for old, idx, new in zip(systems.pairs, idxs, pairs))
         systems = systems.replace(pairs=pairs, x_ref=xs)
@@ -184,10 +196,11 @@ class Simulation:
         self.systems = self.systems.replace(pairs=tuple(pairs), x_ref=xs)
         self.rebuilds += 1
 
-    def apply(self, fn):
-        """Change the state with a pure function System -> System (applied to every member),
-        then re-evaluate contact forces at the current positions."""
-        self.systems = self._refresh(jax.vmap(fn)(self.systems))
+    def apply(self, fn, *member_args):
+        """Change the state with a pure function fn(System, *args) -> System, applied to every
+        member (each `member_args` array has a leading batch axis; a single specimen's has
+        length 1), then re-evaluate contact forces at the current positions."""
+        self.systems = self._refresh(jax.vmap(fn)(self.systems, *member_args))
 
     @property
     def system(self):

@@ -227,3 +227,46 @@ def _cylinders(b, w, hist, dt, near_gap):
                   cyl_kn=jnp.sum(kn_active, 0))
     return (w, _wall_sums(res, geom), res.history, jnp.sum(res.force * v_wall),
             jnp.any(crossed, 1))
+
+
+@pytree
+class ContactForces:
+    """Per-slot contact data of one pair or bond list (P slots): i, j (P,) body indices
+    (clipped to valid bodies), valid (P,) bool: a real pair whose contact is active (pair
+    laws: `res.active`; bonds: not broken), force (P,3) on piece 2, point (P,3) contact
+    point, overlap (P,) = max(-gap, 0) (m)."""
+    i: jax.Array
+    j: jax.Array
+    valid: jax.Array
+    force: jax.Array
+    point: jax.Array
+    overlap: jax.Array
+
+
+def contact_forces(scene, system):
+    """Contact forces at the current state, for post-processing (measurement regions).
+
+    One ContactForces per scene pair interaction, then one per scene bond interaction.
+    Evaluated with dt = 0, so the incremental shear / bond forces are the stored ones and
+    nothing is advanced; the system is not changed. Pure and jittable (scene static)."""
+    b = system.bodies
+    dt = jnp.zeros((), b.position.dtype)
+    out = []
+    for inter, params, plist in zip(scene.interactions, system.params, system.pairs):
+        g, ic, jc, valid = pair_geometry(plist, b)
+        _, _, res = _pair_contacts(inter, params, plist, b, dt, scene.skin,
+                                   scene.timestep.mode == "auto")
+        out.append(ContactForces(ic, jc, valid & res.active, res.force, g.point,
+                                 jnp.maximum(-g.gap, 0.0)))
+    for inter, params, blist in zip(scene.bonds, system.bond_params, system.bonds):
+        # the same calls as _bond_contacts; no strength check: at dt = 0 the state is the
+        # stored one, already checked when it was made
+        g, ic, jc, _ = pair_geometry(blist, b)
+        if inter.law == "pbond":
+            k = parallel_bond_stiffness(params, b.radius[ic], b.radius[jc])
+        else:
+            k = beam_stiffness(params)
+        f2, _, _, _ = bond_update(g, b.omega[ic], b.omega[jc], blist.state, k, dt)
+        out.append(ContactForces(ic, jc, g.valid & ~blist.state.broken, f2, g.point,
+                                 jnp.maximum(-g.gap, 0.0)))
+    return out

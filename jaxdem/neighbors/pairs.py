@@ -128,7 +128,10 @@ def _compact_pairs(x, r, cand, skin, extra, capacity):
     keep = _keep(x, r, cand, skin, extra)
     slot = jnp.where(keep, jnp.cumsum(keep) - 1, capacity)
     out = jnp.full((2, capacity), x.shape[0], jnp.int32)
-    return out.at[:, slot].set(cand.astype(jnp.int32), mode="drop")
+    out = out.at[:, slot].set(cand.astype(jnp.int32), mode="drop")
+    # canonical (i, j) order, whatever jax-md's buffers held: the force sums then do not
+    # depend on the list's allocation history, so a resumed run is bit-exact
+    return out[:, jnp.lexsort((out[1], out[0]))]
 
 
 class PairFinder:

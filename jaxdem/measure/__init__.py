@@ -1,0 +1,6 @@
+"""Measurement regions (PFC measure spheres): stress, porosity, coordination (physics.md §6.3)."""
+from jaxdem.measure.regions import (RegionMeasure, Regions, average, axial_radial, lens_volume,
+                                    mean_stress, measure_regions, vessel_regions)
+
+__all__ = ["RegionMeasure", "Regions", "average", "axial_radial", "lens_volume", "mean_stress",
+           "measure_regions", "vessel_regions"]

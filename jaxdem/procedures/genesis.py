@@ -1,0 +1,827 @@
+"""Material genesis with grid embedment: boundary-contraction packing in a servo-controlled
+vessel, then finalization [memo §2.5, §3.1; physics.md §6.1-6.3].
+
+Phases (each a loop of compiled chunks; the host only tests the criterion between chunks):
+  calm      friction 0, velocities zeroed every `calm_every` steps, walls fixed, until the
+            largest grain-grain overlap is <= overlap_ratio x the smaller diameter;
+  relax     free cycling until |sigma_m(walls)| <= relax_pressure x P_m or aratio <= eps_lim;
+  confine   friction mu_CA, servo on every wall direction to P_m, until every servo is within
+            eps_P of P_m and aratio <= eps_lim; then the walls stop;
+  embed     (grid only) the grid balls are freed and `confine` is repeated;
+  finalize  friction mu on all grain-grain contacts, grain velocities and spins zeroed,
+            walls fixed, cycle to aratio <= eps_lim.
+Each phase has the step limit n_lim; a phase that does not converge saves the state and
+raises GenesisError naming the criterion that failed.
+
+Ensembles: the packing friction mu_CA, the material pressure P_m and the seed are inputs of
+`build` per batch member (friction and pressure are traced leaves of the System, the seed
+only moves grains), so many specimens of one grain count run as one vmapped program.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import time
+import tomllib
+from functools import lru_cache
+from typing import Optional, Tuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxdem import validation as V
+from jaxdem.bodies import GRAIN, GRID, box_walls, cylinder_vessel, make_spheres
+from jaxdem.bodies.vessel import (servo_state, stress_invariants, vessel_bounds, vessel_lengths,
+                                  wall_stress)
+from jaxdem.dynamics.control import make_control, servo_error
+from jaxdem.dynamics.forces import contact_forces, pair_geometry
+from jaxdem.dynamics.step import average_ratio
+from jaxdem.grid import generate_grid_set, load_grid_config
+from jaxdem.measure import measure_regions, vessel_regions
+from jaxdem.procedures.grading import Grading
+from jaxdem.procedures.packing import VesselShape, check_inside, grain_cloud, grid_exclusion_volume
+from jaxdem.scene import (BondInteraction, PairInteraction, Scene, TimestepPolicy, hill_params,
+                          linear_params, make_system)
+from jaxdem.simulate import ConvergenceError, Simulation
+
+PHASES = ("calm", "relax", "confine", "embed", "finalize")
+# pair-list headroom: the packing densifies from the cloud to the final state, and every
+# growth of a list changes array shapes (a recompile), so start with room to spare
+CAPACITY = 4.0
+
+
+class GenesisError(ConvergenceError):
+    """A genesis phase did not converge within n_lim steps; `path` holds the saved state."""
+
+    def __init__(self, msg, path=None):
+        self.path = path
+        super().__init__(msg + (f"; state saved to {path}" if path else ""))
+
+
+# -- configuration ------------------------------------------------------------------------
+
+@dataclasses.dataclass(frozen=True)
+class GrainConfig:
+    """Hill material (memo Table 4, hill group; SI): density, Young's modulus, Poisson's ratio,
+    final friction mu, local damping alpha, dashpot ratio alpha_h, suction psi (dry: 0)."""
+    density: float = 2650.0
+    young: float = 29e9
+    poisson: float = 0.15
+    fric: float = 0.4
+    damping: float = 0.7
+    damp_h: float = 0.0
+    suction: float = 0.0
+
+    def __post_init__(self):
+        V.check_positive("grains.density", self.density)
+        V.check_positive("grains.young", self.young)
+        V.check_poisson("grains.poisson", self.poisson)
+        V.check_nonnegative("grains.fric", self.fric)
+        V.check_range("grains.damping", self.damping, 0.0, 1.0, hi_open=True)
+        V.check_range("grains.damp_h", self.damp_h, 0.0, 1.0)
+        V.check_nonnegative("grains.suction", self.suction)
+
+
+@dataclasses.dataclass(frozen=True)
+class VesselConfig:
+    """kind 'polyaxial' (size = (x, y, z) extents) or 'cylindrical' (radius, height; axis z),
+    centred on `center`; frictionless walls of effective modulus emod (Pa)."""
+    kind: str = "polyaxial"
+    size: Tuple[float, float, float] = (0.12, 0.12, 0.24)
+    radius: float = 0.085
+    height: float = 0.24
+    center: Tuple[float, float, float] = (0.0, 0.0, 0.0)
+    emod: float = 5e8
+
+    def __post_init__(self):
+        V.check_choice("vessel.kind", self.kind, ("polyaxial", "cylindrical"))
+        object.__setattr__(self, "size", tuple(float(v) for v in V.check_positive("vessel.size", self.size)))
+        if len(self.size) != 3:
+            raise V.ConfigError(f"vessel.size: need 3 extents (x, y, z); got {self.size}")
+        object.__setattr__(self, "center", tuple(float(v) for v in V.check_finite("vessel.center", self.center)))
+        V.check_positive("vessel.radius", self.radius)
+        V.check_positive("vessel.height", self.height)
+        V.check_positive("vessel.emod", self.emod)
+
+    def shape(self) -> VesselShape:
+        c = np.asarray(self.center)
+        if self.kind == "polyaxial":
+            half = 0.5 * np.asarray(self.size)
+            return VesselShape("box", lo=c - half, hi=c + half)
+        return VesselShape("cylinder", center=c, radius=self.radius, height=self.height)
+
+
+@dataclasses.dataclass(frozen=True)
+class PackingConfig:
+    """Memo Table 4, packing group (SI): seed S_RN, material pressure P_m, servo tolerance
+    eps_P, equilibrium limit eps_lim (average ratio), step limit n_lim per phase, cloud
+    porosity n_c, packing friction mu_CA, servo velocity limit v_lim [fistPkg 1.0 m/s].
+    PFC procedure constants [SRC ft.fis]: servo gain factor and refresh, calming interval,
+    overlap ratio ending the calm phase, relax pressure ratio. check_every: steps between
+    host checks. exclusion: 'drop' or 'resample' grains that intrude the grid region.
+    grid_density_scale [PROP]: grid-ball mass factor during packing (1 = real masses)."""
+    seed: int = 10000
+    pressure: float = 1e6
+    tol_pressure: float = 1e-2
+    aratio: float = 8e-3
+    n_lim: int = 2_000_000
+    cloud_porosity: float = 0.58
+    fric_ca: float = 0.0
+    v_lim: float = 1.0
+    servo_alpha: float = 0.5
+    gain_every: int = 25
+    calm_every: int = 5
+    overlap_ratio: float = 0.25
+    relax_pressure: float = 1e-3
+    check_every: int = 500
+    exclusion: str = "drop"
+    grid_density_scale: float = 1.0
+
+    def __post_init__(self):
+        V.check_int("packing.seed", self.seed, lo=0)
+        V.check_range("packing.pressure", self.pressure, lo=0.0, lo_open=True)
+        V.check_range("packing.tol_pressure", self.tol_pressure, 0.0, 1.0, True, True)
+        V.check_range("packing.aratio", self.aratio, 0.0, 1.0, True, True)
+        V.check_int("packing.n_lim", self.n_lim, lo=1)
+        V.check_range("packing.cloud_porosity", self.cloud_porosity, 0.0, 1.0, True, True)
+        V.check_nonnegative("packing.fric_ca", self.fric_ca)
+        V.check_positive("packing.v_lim", self.v_lim)
+        V.check_range("packing.servo_alpha", self.servo_alpha, 0.0, 1.0, lo_open=True)
+        V.check_int("packing.gain_every", self.gain_every, lo=1)
+        V.check_int("packing.calm_every", self.calm_every, lo=1)
+        V.check_range("packing.overlap_ratio", self.overlap_ratio, 0.0, 1.0, lo_open=True)
+        V.check_range("packing.relax_pressure", self.relax_pressure, 0.0, 1.0, True)
+        V.check_int("packing.check_every", self.check_every, lo=1)
+        V.check_choice("packing.exclusion", self.exclusion, ("drop", "resample"))
+        V.check_range("packing.grid_density_scale", self.grid_density_scale, lo=1.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class MaterialConfig:
+    name: str
+    grains: GrainConfig
+    grading: Grading
+    vessel: VesselConfig
+    packing: PackingConfig
+    grid: Optional[str] = None           # grid TOML path (absolute, or relative to the config)
+    grid_variant: Optional[str] = None
+    precision: str = "float64"
+    skin: float = 0.0                    # neighbor skin (m); 0: a tenth of the smallest grain
+    safety: float = 0.8                  # timestep safety factor [PROP, physics.md §5.2]
+    source: str = ""                     # the TOML text the config came from
+    base_dir: str = "."                  # where relative paths in it resolve
+    raw_json: str = ""                   # the config as parsed (JSON), stored with materials
+
+    def __post_init__(self):
+        V.check_choice("precision", self.precision, ("float32", "float64"))
+        V.check_nonnegative("skin", self.skin)
+        V.check_range("safety", self.safety, 0.0, 1.0, lo_open=True)
+
+
+def material_from_dict(raw, base_dir=".", source="") -> MaterialConfig:
+    m = dict(raw.get("material", raw))
+    known = {"name", "grains", "grading", "vessel", "packing", "grid", "precision", "skin", "safety"}
+    extra = set(m) - known
+    if extra:
+        raise V.ConfigError(f"material: unknown field(s) {sorted(extra)}; known: {sorted(known)}")
+    if "name" not in m:
+        raise V.ConfigError("material.name: missing")
+    grid = m.get("grid")
+    grid_path = grid_variant = None
+    if grid is not None:
+        if not isinstance(grid, dict) or "config" not in grid:
+            raise V.ConfigError("material.grid: need a table with 'config' (grid TOML) and optional 'variant'")
+        bad = set(grid) - {"config", "variant"}
+        if bad:
+            raise V.ConfigError(f"material.grid: unknown field(s) {sorted(bad)}")
+        grid_path = grid["config"]
+        if not os.path.isabs(grid_path):
+            grid_path = os.path.normpath(os.path.join(base_dir, grid_path))
+        if not os.path.exists(grid_path):
+            raise V.ConfigError(f"material.grid.config: file not found: {grid_path}")
+        grid_variant = grid.get("variant")
+    vessel = dict(m.get("vessel", {}))
+    for key in ("size", "center"):
+        if key in vessel:
+            vessel[key] = tuple(vessel[key])
+    return MaterialConfig(
+        name=str(m["name"]),
+        grains=V.dataclass_from_dict(GrainConfig, m.get("grains", {}), "material.grains"),
+        grading=Grading.from_dict(m.get("grading", {})),
+        vessel=V.dataclass_from_dict(VesselConfig, vessel, "material.vessel"),
+        packing=V.dataclass_from_dict(PackingConfig, m.get("packing", {}), "material.packing"),
+        grid=grid_path, grid_variant=grid_variant, precision=m.get("precision", "float64"),
+        skin=float(m.get("skin", 0.0)), safety=float(m.get("safety", 0.8)), source=source,
+        base_dir=os.path.abspath(base_dir), raw_json=json.dumps(raw))
+
+
+def load_material_config(path) -> MaterialConfig:
+    with open(path, "rb") as fh:
+        text = fh.read().decode()
+    return material_from_dict(tomllib.loads(text), os.path.dirname(os.path.abspath(path)), text)
+
+
+def with_packing(cfg: MaterialConfig, **kw) -> MaterialConfig:
+    return dataclasses.replace(cfg, packing=dataclasses.replace(cfg.packing, **kw))
+
+
+# -- building the specimen ----------------------------------------------------------------
+
+@dataclasses.dataclass(frozen=True)
+class Member:
+    """What varies between ensemble members: seed, packing friction, material pressure."""
+    seed: int
+    fric_ca: float
+    pressure: float
+
+
+def default_member(cfg: MaterialConfig) -> Member:
+    p = cfg.packing
+    return Member(p.seed, p.fric_ca, p.pressure)
+
+
+def _dtype(cfg):
+    return jnp.float64 if cfg.precision == "float64" else jnp.float32
+
+
+def make_grid(cfg: MaterialConfig):
+    if cfg.grid is None:
+        return None
+    grid = generate_grid_set(load_grid_config(cfg.grid, cfg.grid_variant))
+    lo, hi = grid.bounds()
+    check_inside(lo, hi, cfg.vessel.shape())
+    return grid
+
+
+def _cloud(cfg, grid, seed):
+    rng = np.random.default_rng(seed)
+    shape = cfg.vessel.shape()
+    excl = grid.exclusion_contains if grid is not None else None
+    v_ex = grid_exclusion_volume(grid, shape) if grid is not None else None
+    return grain_cloud(cfg.grading, shape, cfg.packing.cloud_porosity, rng, exclusion=excl,
+                       mode=cfg.packing.exclusion, exclusion_volume=v_ex)
+
+
+def make_scene(cfg: MaterialConfig, grid, d_min) -> Scene:
+    shape = cfg.vessel.shape()
+    lo, hi = shape.bounds()
+    margin = 0.25 * float(np.min(hi - lo))
+    inter = [PairInteraction("grain-grain", "hill", (GRAIN, GRAIN), wet=cfg.grains.suction > 0,
+                             dashpot=cfg.grains.damp_h > 0)]
+    bonds = ()
+    if grid is not None:
+        from jaxdem.procedures.grid_tests import bond_params
+        inter.append(PairInteraction("grain-grid", "linear", (GRAIN, GRID)))
+        bonds = (BondInteraction("grid", bond_params(grid)[0]),)
+    skin = cfg.skin if cfg.skin > 0 else 0.1 * d_min
+    return Scene(tuple(inter), tuple(lo - margin), tuple(hi + margin), skin=skin,
+                 timestep=TimestepPolicy("auto", safety=cfg.safety), local_damping=True,
+                 bonds=bonds, servo=True)
+
+
+def build(cfg: MaterialConfig, members=None, grid="make"):
+    """(scene, systems, info): the grain cloud (and the fixed grid) in the vessel, one System
+    per member stacked on a leading axis. Bad input fails here, before compilation."""
+    members = [default_member(cfg)] if members is None else list(members)
+    for k, m in enumerate(members):
+        V.check_range(f"member {k}: pressure", m.pressure, lo=0.0, lo_open=True)
+        V.check_nonnegative(f"member {k}: fric_ca", m.fric_ca)
+    dtype = _dtype(cfg)
+    grid = make_grid(cfg) if grid == "make" else grid
+    clouds = [_cloud(cfg, grid, m.seed) for m in members]
+    counts = {len(c[1]) for c in clouds}
+    if len(counts) > 1:
+        raise V.ConfigError(f"ensemble: the seeds give different grain counts {sorted(counts)}; "
+                            "use packing.exclusion = 'resample' for a fixed count")
+    g = cfg.grains
+    shape = cfg.vessel.shape()
+    if cfg.vessel.kind == "polyaxial":
+        walls = box_walls(shape.lo, shape.hi, emod=cfg.vessel.emod, dtype=dtype)
+    else:
+        walls = cylinder_vessel(shape.center, shape.radius, shape.height, emod=cfg.vessel.emod,
+                                dtype=dtype)
+    d_min = min(float(np.min(c[1])) for c in clouds) * 2.0
+    scene = make_scene(cfg, grid, d_min)
+    systems = []
+    for m, (x, r, info) in zip(members, clouds):
+        bodies = _bodies(cfg, grid, x, r, dtype)
+        params = [hill_params(fric=0.0, suction=0.0, damp=g.damp_h, dtype=dtype)]
+        bonds, bparams = (), ()
+        if grid is not None:
+            from jaxdem.procedures.grid_tests import bond_params
+            gc = grid.config
+            params.append(linear_params(gc.gs_emod, gc.gs_krat, gc.gs_fric, dtype=dtype))
+            # grid balls follow the grains in the body arrays
+            bonds, bparams = (grid.bonds.T + len(r),), (bond_params(grid, dtype=dtype)[1],)
+        control = make_control(walls, target=m.pressure, active=False, v_lim=cfg.packing.v_lim,
+                               alpha=cfg.packing.servo_alpha, gain_every=cfg.packing.gain_every,
+                               calm_every=0, dtype=dtype)
+        systems.append(make_system(scene, bodies, walls, tuple(params), bonds=bonds,
+                                   bond_params=bparams, control=control))
+    systems = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *systems)
+    info = dict(clouds[0][2], n_grains=int(len(clouds[0][1])),
+                n_grid_balls=0 if grid is None else grid.n_balls,
+                n_grid_bonds=0 if grid is None else grid.n_bonds)
+    return scene, systems, info, grid
+
+
+def _bodies(cfg, grid, x, r, dtype):
+    g = cfg.grains
+    n = len(r)
+    if grid is None:
+        return make_spheres(x, r, density=g.density, young=g.young, poisson=g.poisson,
+                            damping=g.damping, group=GRAIN, dtype=dtype)
+    gc = grid.config
+    m = grid.n_balls
+    cat = lambda a, b: np.concatenate([np.broadcast_to(a, (n,)), np.broadcast_to(b, (m,))])
+    fixed = np.zeros((n + m, 6), bool)
+    fixed[n:] = True                       # step 1: the grid is held during packing
+    return make_spheres(np.concatenate([x, grid.position]), cat(r, grid.radius),
+                        density=cat(g.density, gc.density * cfg.packing.grid_density_scale),
+                        young=cat(g.young, g.young), poisson=cat(g.poisson, g.poisson),
+                        damping=cat(g.damping, gc.damp), group=cat(GRAIN, GRID).astype(np.int32),
+                        fixed=fixed, dtype=dtype)
+
+
+# -- criteria (pure System -> bool; cached so each compiles once) ---------------------------
+
+def max_overlap_ratio(system):
+    """Largest grain-grain overlap over the smaller of the two diameters."""
+    g, ic, jc, valid = pair_geometry(system.pairs[0], system.bodies)
+    r = system.bodies.radius
+    ratio = -g.gap / (2.0 * jnp.minimum(r[ic], r[jc]))
+    return jnp.max(jnp.where(valid, ratio, 0.0), initial=0.0)
+
+
+def wall_mean_pressure(system):
+    """Wall-based mean pressure -sigma_m (Pa, compression positive)."""
+    return -stress_invariants(wall_stress(system.walls))[2]
+
+
+@lru_cache(maxsize=None)
+def criterion(phase, overlap_ratio, relax_pressure, tol_pressure, aratio):
+    if phase == "calm":
+        return lambda s: max_overlap_ratio(s) <= overlap_ratio
+    if phase == "relax":
+        return lambda s: ((jnp.abs(wall_mean_pressure(s)) <= relax_pressure * s.control.target[0])
+                          | (average_ratio(s) <= aratio))
+    if phase in ("confine", "embed"):
+        return lambda s: (servo_error(s) <= tol_pressure) & (average_ratio(s) <= aratio)
+    return lambda s: average_ratio(s) <= aratio
+
+
+CRITERION_TEXT = {
+    "calm": "max overlap ratio <= {overlap_ratio}",
+    "relax": "|wall mean stress| <= {relax_pressure} P_m or aratio <= {aratio}",
+    "confine": "every servo within {tol_pressure} of P_m and aratio <= {aratio}",
+    "embed": "every servo within {tol_pressure} of P_m and aratio <= {aratio} (grid free)",
+    "finalize": "aratio <= {aratio}",
+}
+
+
+def _criterion_for(cfg, phase):
+    p = cfg.packing
+    return criterion(phase, p.overlap_ratio, p.relax_pressure, p.tol_pressure, p.aratio)
+
+
+# -- phase entry actions (pure, per member) -----------------------------------------------
+
+def _set_fric(s, mu):
+    params = list(s.params)
+    params[0] = params[0].replace(fric=mu.astype(params[0].fric.dtype))
+    return s.replace(params=tuple(params))
+
+
+def _calm_on(s):
+    return s.replace(control=s.control.replace(calm_every=s.control.calm_every * 0 + CALM[0]))
+
+
+CALM = [5]
+
+
+def _calm_off(s):
+    return s.replace(control=s.control.replace(calm_every=jnp.zeros_like(s.control.calm_every)))
+
+
+def _servo(s, on):
+    c = s.control.replace(active=jnp.broadcast_to(on, s.control.active.shape),
+                          gain=jnp.zeros_like(s.control.gain))
+    w = s.walls
+    if not on:   # servo off: the walls stop where they are
+        w = w.replace(velocity=jnp.zeros_like(w.velocity),
+                      radial_velocity=jnp.zeros_like(w.radial_velocity))
+    return s.replace(control=c, walls=w)
+
+
+def _free_grid(s):
+    b = s.bodies
+    grid = (b.group == GRID)[:, None]
+    return s.replace(bodies=b.replace(fixed=jnp.where(grid, False, b.fixed)))
+
+
+def _still_grains(s):
+    b = s.bodies
+    grain = (b.group == GRAIN)[:, None]
+    return s.replace(bodies=b.replace(velocity=jnp.where(grain, 0.0, b.velocity),
+                                      omega=jnp.where(grain, 0.0, b.omega)))
+
+
+def enter_phase(sim, cfg, phase, members):
+    """Apply the entry action of a phase to every member."""
+    dtype = sim.systems.dt.dtype
+    if phase == "calm":
+        CALM[0] = cfg.packing.calm_every
+        sim.apply(lambda s: _calm_on(_set_fric(s, jnp.zeros((), dtype))))
+    elif phase == "relax":
+        sim.apply(_calm_off)
+    elif phase == "confine":
+        mu = jnp.asarray([m.fric_ca for m in members], dtype)
+        sim.apply(lambda s, mu: _servo(_set_fric(s, mu), True), mu)
+    elif phase == "embed":
+        sim.apply(lambda s: _servo(_free_grid(s), True))
+    elif phase == "finalize":
+        mu = jnp.full((len(members),), cfg.grains.fric, dtype)
+        sim.apply(lambda s, mu: _still_grains(_servo(_set_fric(s, mu), False)), mu)
+
+
+def leave_phase(sim, phase):
+    if phase in ("confine", "embed"):
+        sim.apply(lambda s: _servo(s, False))
+
+
+def escaped_grains(system):
+    """Host: (N,) bool, grains whose centre lies outside the current vessel."""
+    from jaxdem.bodies.vessel import CYLINDER, vessel_kind
+    x = np.asarray(system.bodies.position)
+    lo, hi = vessel_bounds(system.walls)
+    out = np.any((x < lo) | (x > hi), axis=1)
+    if vessel_kind(system.walls) == CYLINDER:
+        c = 0.5 * (lo + hi)
+        out |= np.hypot(x[:, 0] - c[0], x[:, 1] - c[1]) > 0.5 * (hi[0] - lo[0])
+    return out & (np.asarray(system.bodies.group) == GRAIN)
+
+
+def remove_bodies(system, keep):
+    """Host: the System without the bodies where `keep` is False. Bonds are renumbered; the
+    pair lists are emptied (the driver rebuilds them; used after the frictionless calm
+    phase, where no shear history exists yet)."""
+    keep = np.asarray(keep, bool)
+    new_id = np.cumsum(keep) - 1
+    take = lambda a: jnp.asarray(np.asarray(a)[keep])
+    bonds = []
+    for bl in system.bonds:
+        idx = np.asarray(bl.idx)
+        if not keep[idx].all():
+            raise V.ConfigError("remove_bodies: cannot remove a bonded (grid) ball")
+        bonds.append(bl.replace(idx=jnp.asarray(new_id[idx], jnp.int32)))
+    n_new = int(keep.sum())
+    pairs = tuple(pl.replace(idx=jnp.full((2, 0), n_new, jnp.int32),
+                             history=jax.tree_util.tree_map(lambda a: a[:0], pl.history))
+                  for pl in system.pairs)
+    return system.replace(
+        bodies=jax.tree_util.tree_map(take, system.bodies), pairs=pairs, bonds=tuple(bonds),
+        plane_history=jax.tree_util.tree_map(take, system.plane_history),
+        cyl_history=jax.tree_util.tree_map(take, system.cyl_history),
+        x_ref=take(system.x_ref), stiffness=take(system.stiffness), load=take(system.load))
+
+
+# -- measurement --------------------------------------------------------------------------
+
+@lru_cache(maxsize=None)
+def _monitor(scene):
+    def one(s, regions):
+        m = measure_regions(scene, s, regions)
+        sigma_m = jnp.trace(m.stress, axis1=-2, axis2=-1) / 3.0
+        return dict(step=s.step, time=s.time, wall_pressure=wall_mean_pressure(s),
+                    measured_pressure=-jnp.mean(sigma_m), servo_error=servo_error(s),
+                    aratio=average_ratio(s), porosity=jnp.mean(m.porosity),
+                    overlap_ratio=max_overlap_ratio(s), grid_strain=s.bond_strain, dt=s.dt)
+    return jax.jit(jax.vmap(one, in_axes=(0, None)))
+
+
+def material_report(scene, system, regions):
+    """Host summary of one finished specimen (numbers against memo §3.1)."""
+    lists = contact_forces(scene, system)
+    out = {}
+    names = [i.name for i in scene.interactions] + [f"bond:{b.name}" for b in scene.bonds]
+    for name, c in zip(names, lists):
+        act = np.asarray(c.valid)
+        f = np.linalg.norm(np.asarray(c.force), axis=-1)
+        out[f"contacts_{name}"] = int(act.sum())
+        out[f"max_force_{name}_N"] = float(f[act].max()) if act.any() else 0.0
+    m = measure_regions(scene, system, regions)
+    sm = np.trace(np.asarray(m.stress), axis1=-2, axis2=-1) / 3.0
+    sa, sr, swm, sd = (float(v) for v in stress_invariants(wall_stress(system.walls)))
+    b = system.bodies
+    grains = np.asarray(b.group) == GRAIN
+    out.update(
+        n_grains=int(grains.sum()), n_grid_balls=int((~grains).sum()),
+        porosity=float(np.mean(np.asarray(m.porosity))),
+        porosity_regions=[float(v) for v in np.asarray(m.porosity)],
+        coordination=float(np.mean(np.asarray(m.coordination))),
+        measured_mean_stress_Pa=float(np.mean(sm)),
+        measured_mean_stress_regions_Pa=[float(v) for v in sm],
+        wall_stress_axial_Pa=sa, wall_stress_radial_Pa=sr, wall_mean_stress_Pa=swm,
+        wall_deviator_Pa=sd, vessel_lengths_m=[float(v) for v in np.asarray(vessel_lengths(system.walls))],
+        grid_strain_energy_J=float(system.bond_strain), aratio=float(average_ratio(system)),
+        steps=int(system.step), simulated_time_s=float(system.time))
+    return out
+
+
+# -- running ------------------------------------------------------------------------------
+
+class Genesis:
+    """Host driver of one genesis (a batch of members). `run()` goes through the phases;
+    `checkpoint` (an HDF5 path) is written every `checkpoint_every` steps and at each phase
+    change; `Genesis.resume(path, cfg)` continues a checkpointed run."""
+
+    def __init__(self, cfg: MaterialConfig, members=None, progress=True, checkpoint=None,
+                 checkpoint_every=None, state=None):
+        self.cfg = cfg
+        self.members = [default_member(cfg)] if members is None else list(members)
+        self.progress, self.checkpoint, self.checkpoint_every = progress, checkpoint, checkpoint_every
+        self.scene, systems, self.info, self.grid = build(cfg, self.members)
+        if state is not None:
+            systems = state
+        lo, hi = cfg.vessel.shape().bounds()
+        self.regions = vessel_regions(lo, hi, dtype=_dtype(cfg))
+        self.sim = Simulation(self.scene, systems, batched=True, chunk=cfg.packing.check_every,
+                              capacity_multiplier=CAPACITY)
+        self.monitor = _monitor(self.scene)
+        self.history = []
+        self.phase_log = []
+        self.phase, self.entered, self.phase_start = 0, False, 0
+        self.deleted = np.zeros(len(self.members), int)
+        self._rebuilds0 = 0
+        self.t0 = time.time()
+
+    @property
+    def phases(self):
+        return tuple(p for p in PHASES if p != "embed" or self.grid is not None)
+
+    def _record(self):
+        row = jax.tree_util.tree_map(np.asarray, self.monitor(self.sim.systems, self.regions))
+        row["phase"] = np.full(row["step"].shape, self.phase, np.int32)
+        self.history.append(row)
+        return row
+
+    def records(self):
+        if not self.history:
+            return {}
+        return {k: np.stack([h[k] for h in self.history]) for k in self.history[0]}
+
+    def _say(self, row, name, force=False):
+        if not self.progress:
+            return
+        now = time.time()
+        if not force and now - getattr(self, "_last", 0.0) < 3.0:
+            return
+        self._last = now
+        print(f"[{self.cfg.name}] {name:8s} step {int(row['step'].max()):8d}  "
+              f"P_wall {row['wall_pressure'].mean() / 1e3:9.2f} kPa  "
+              f"P_meas {row['measured_pressure'].mean() / 1e3:9.2f} kPa  "
+              f"servo err {row['servo_error'].max():.3g}  aratio {row['aratio'].max():.3g}  "
+              f"n {row['porosity'].mean():.4f}  dt {row['dt'].min():.3g}  "
+              f"rebuilds {self.sim.rebuilds} realloc {self.sim.reallocations}  "
+              f"({now - self.t0:.0f} s)", flush=True)
+
+    def save(self, path):
+        from jaxdem.io.hdf5 import save_records
+        attrs = dict(kind="genesis-checkpoint", phase=self.phase, entered=self.entered,
+                     phase_start=self.phase_start, config_toml=self.cfg.source,
+                     config_json=self.cfg.raw_json, deleted=[int(v) for v in self.deleted],
+                     members=[dataclasses.asdict(m) for m in self.members],
+                     phase_log=self.phase_log)
+        self.sim.save(path, attrs=attrs)
+        if self.history:
+            save_records(path, self.records())
+
+    @classmethod
+    def resume(cls, path, cfg: MaterialConfig, **kw):
+        from jaxdem.io.hdf5 import load_attrs, load_tree
+        attrs = load_attrs(path, "system")
+        members = [Member(**m) for m in json.loads(attrs["members"])]
+        scene, template, _, _ = build(cfg, members)
+        state = load_tree(path, template, "system")
+        g = cls(cfg, members, state=state, **kw)
+        g.phase, g.entered = int(attrs["phase"]), bool(attrs["entered"])
+        g.phase_start = int(attrs["phase_start"])
+        g.phase_log = json.loads(attrs["phase_log"])
+        g.deleted = np.asarray(json.loads(attrs["deleted"]), int)
+        import h5py
+        with h5py.File(path, "r") as f:
+            if "history" in f:
+                rec = {k: f["history"][k][()] for k in f["history"]}
+                n = len(next(iter(rec.values())))
+                g.history = [{k: v[i] for k, v in rec.items()} for i in range(n)]
+        return g
+
+    def _delete_escaped(self):
+        """Memo §2.5 step 3: grains expelled through the walls while calming are deleted."""
+        sys_ = self.sim.systems
+        out = np.stack([escaped_grains(member_system(sys_, k)) for k in range(len(self.members))])
+        counts = out.sum(axis=1)
+        self.deleted = self.deleted + counts
+        if not counts.any():
+            return
+        if len(set(counts.tolist())) > 1 or len(self.members) > 1:
+            raise GenesisError(f"calm phase expelled {counts.tolist()} grains from the ensemble "
+                               "members; deleting them would give members different sizes")
+        if self.progress:
+            print(f"[{self.cfg.name}] deleting {int(counts[0])} grains expelled while calming",
+                  flush=True)
+        new = remove_bodies(member_system(sys_, 0), ~out[0])
+        self.sim = Simulation(self.scene, jax.tree_util.tree_map(lambda a: a[None], new),
+                              batched=True, chunk=self.cfg.packing.check_every,
+                              capacity_multiplier=CAPACITY)
+        self.sim.apply(lambda s: s)          # forces without the deleted grains
+        self._rebuilds0 = 0
+
+    def run(self, fail_path=None):
+        cfg, p = self.cfg, self.cfg.packing
+        names = self.phases
+        last_ckpt = int(np.asarray(self.sim.systems.step).max())
+        while self.phase < len(names):
+            name = names[self.phase]
+            if not self.entered:
+                enter_phase(self.sim, cfg, name, self.members)
+                self.entered = True
+                self.phase_start = int(np.asarray(self.sim.systems.step).max())
+            crit = _criterion_for(cfg, name)
+            check = _vcrit(crit)
+            while True:
+                taken = int(np.asarray(self.sim.systems.step).max()) - self.phase_start
+                # every phase cycles at least one chunk (PFC's solve cycles before testing)
+                ok = taken > 0 and bool(np.all(np.asarray(check(self.sim.systems))))
+                row = self._record()
+                self._say(row, name, force=ok)
+                if ok:
+                    break
+                if taken >= p.n_lim:
+                    text = CRITERION_TEXT[name].format(**dataclasses.asdict(p))
+                    path = fail_path
+                    if path:
+                        os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+                        self.save(path)
+                    raise GenesisError(f"genesis phase '{name}' did not converge within n_lim = "
+                                       f"{p.n_lim} steps: criterion '{text}' failed (servo error "
+                                       f"{row['servo_error'].max():.3g}, aratio "
+                                       f"{row['aratio'].max():.3g}, overlap ratio "
+                                       f"{row['overlap_ratio'].max():.3g})", path)
+                self.sim.run(min(p.check_every, p.n_lim - taken))
+                step = int(np.asarray(self.sim.systems.step).max())
+                if self.checkpoint and self.checkpoint_every and step - last_ckpt >= self.checkpoint_every:
+                    self.save(self.checkpoint)
+                    last_ckpt = step
+            leave_phase(self.sim, name)
+            self.phase_log.append(dict(phase=name, start=self.phase_start,
+                                       end=int(np.asarray(self.sim.systems.step).max()),
+                                       wall_s=time.time() - self.t0,
+                                       rebuilds=self.sim.rebuilds - self._rebuilds0))
+            self._rebuilds0 = self.sim.rebuilds
+            if name == "calm":
+                self._delete_escaped()
+            self.phase += 1
+            self.entered = False
+            if self.checkpoint:
+                self.save(self.checkpoint)
+        return self
+
+
+@lru_cache(maxsize=None)
+def _vcrit(fn):
+    return jax.jit(jax.vmap(fn))
+
+
+def member_system(systems, k):
+    return jax.tree_util.tree_map(lambda a: a[k], systems)
+
+
+# -- materials on disk --------------------------------------------------------------------
+
+def save_material(path, gen: Genesis, member=0, summary=None):
+    """Every body, bond, contact (with its shear and moisture history), the walls and servo
+    state of one member, with the config text, as HDF5 (bit-exact)."""
+    from jaxdem.io.hdf5 import save_records, save_tree
+    s = member_system(gen.sim.systems, member)
+    attrs = dict(kind="material", name=gen.cfg.name, config_toml=gen.cfg.source,
+                 config_dir=gen.cfg.base_dir, config_json=gen.cfg.raw_json,
+                 member=dataclasses.asdict(gen.members[member]),
+                 scene=repr(gen.scene), summary=summary or {})
+    save_tree(path, s, "system", attrs=attrs, mode="w")
+    rec = gen.records()
+    if rec:
+        save_records(path, jax.tree_util.tree_map(lambda a: a[:, member] if a.ndim > 1 else a, rec))
+
+
+def load_material(path, cfg: MaterialConfig | None = None, base_dir=None):
+    """(scene, system, cfg, grid) of a saved material. The config comes from the file
+    unless given (relative grid paths resolve against base_dir, by default the folder of
+    the config the material was made from)."""
+    from jaxdem.io.hdf5 import load_attrs, load_tree
+    attrs = load_attrs(path, "system")
+    if cfg is None:
+        base_dir = base_dir or attrs.get("config_dir", ".")
+        raw = (json.loads(attrs["config_json"]) if "config_json" in attrs
+               else tomllib.loads(attrs["config_toml"]))
+        cfg = material_from_dict(raw, base_dir, attrs["config_toml"])
+    member = Member(**json.loads(attrs["member"]))
+    scene, template, _, grid = build(cfg, [member])
+    system = load_tree(path, member_system(template, 0), "system")
+    return scene, system, cfg, grid
+
+
+def run_genesis(cfg: MaterialConfig, out_dir=None, progress=True, checkpoint_every=None,
+                resume=False, members=None):
+    """Genesis of one material: phases, then material.h5, summary.json and figures in out_dir."""
+    t0 = time.time()
+    ckpt = os.path.join(out_dir, "checkpoint.h5") if out_dir else None
+    if out_dir:
+        os.makedirs(out_dir, exist_ok=True)
+    if resume and ckpt and os.path.exists(ckpt):
+        gen = Genesis.resume(ckpt, cfg, progress=progress, checkpoint=ckpt,
+                             checkpoint_every=checkpoint_every)
+    else:
+        gen = Genesis(cfg, members, progress=progress, checkpoint=ckpt if checkpoint_every else None,
+                      checkpoint_every=checkpoint_every)
+    fail = os.path.join(out_dir, "failed_state.h5") if out_dir else None
+    gen.run(fail_path=fail)
+    reports = [material_report(gen.scene, member_system(gen.sim.systems, k), gen.regions)
+               for k in range(len(gen.members))]
+    summary = dict(name=cfg.name, members=[dataclasses.asdict(m) for m in gen.members],
+                   cloud=gen.info, deleted_grains=[int(v) for v in gen.deleted], phases=gen.phase_log, run_time_s=time.time() - t0,
+                   rebuilds=gen.sim.rebuilds, reallocations=gen.sim.reallocations,
+                   precision=cfg.precision, report=reports[0] if len(reports) == 1 else reports)
+    if out_dir:
+        save_material(os.path.join(out_dir, "material.h5"), gen, 0, summary=dict(
+            porosity=reports[0]["porosity"], n_grains=reports[0]["n_grains"]))
+        summary["figures"] = write_figures(gen, out_dir)
+        with open(os.path.join(out_dir, "summary.json"), "w") as fh:
+            json.dump(summary, fh, indent=2)
+        if ckpt and os.path.exists(ckpt):
+            os.remove(ckpt)          # the material supersedes the checkpoint
+    return summary, gen
+
+
+def write_figures(gen: Genesis, out_dir):
+    """Mean stress vs step for walls and measurement regions (memo Fig. 37), and a side
+    view of grains and grid."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.collections import PatchCollection
+    from matplotlib.patches import Circle
+    rec = gen.records()
+    paths = []
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    step = rec["step"][:, 0]
+    ax.plot(step, rec["wall_pressure"][:, 0] / 1e6, color="red", label="walls")
+    ax.plot(step, rec["measured_pressure"][:, 0] / 1e6, color="black", label="measurement spheres")
+    for entry in gen.phase_log:
+        ax.axvline(entry["start"], color="0.8", lw=0.8)
+        ax.text(entry["start"], ax.get_ylim()[1] * 0.02, entry["phase"], rotation=90, fontsize=7,
+                color="0.4", va="bottom")
+    ax.axhline(gen.members[0].pressure / 1e6, color="0.5", ls="--", lw=0.8, label="P_m")
+    ax.set_xlabel("step")
+    ax.set_ylabel("mean stress, compression + (MPa)")
+    ax.set_title(f"{gen.cfg.name}: mean stress during genesis (cf. memo Fig. 37)")
+    ax.legend(loc="upper left", fontsize=8)
+    fig.tight_layout()
+    p = os.path.join(out_dir, "mean_stress.png")
+    fig.savefig(p, dpi=120)
+    plt.close(fig)
+    paths.append(p)
+
+    s = member_system(gen.sim.systems, 0)
+    x = np.asarray(s.bodies.position)
+    r = np.asarray(s.bodies.radius)
+    grp = np.asarray(s.bodies.group)
+    fig, axes = plt.subplots(1, 2, figsize=(8, 6))
+    lo, hi = (np.asarray(v) for v in _bounds_now(s))
+    for ax, (a, b, lab) in zip(axes, ((0, 2, "x-z"), (1, 2, "y-z"))):
+        gr = grp == GRAIN
+        ax.add_collection(PatchCollection([Circle((x[k, a], x[k, b]), r[k]) for k in np.nonzero(gr)[0]],
+                                          facecolor="tan", edgecolor="0.3", lw=0.3, alpha=0.5))
+        if (~gr).any():
+            ax.scatter(x[~gr, a], x[~gr, b], s=1.0, color="tab:red", label="grid balls")
+            ax.legend(loc="upper right", fontsize=7)
+        ax.add_patch(plt.Rectangle((lo[a], lo[b]), hi[a] - lo[a], hi[b] - lo[b], fill=False,
+                                   color="k", lw=1))
+        ax.set_xlim(lo[a] - 0.01, hi[a] + 0.01)
+        ax.set_ylim(lo[b] - 0.01, hi[b] + 0.01)
+        ax.set_aspect("equal")
+        ax.set_title(f"{lab} projection")
+        ax.set_xlabel("m")
+    fig.suptitle(f"{gen.cfg.name} at the end of genesis: {int(gr.sum())} grains")
+    fig.tight_layout()
+    p = os.path.join(out_dir, "material.png")
+    fig.savefig(p, dpi=120)
+    plt.close(fig)
+    paths.append(p)
+    return paths
+
+
+def _bounds_now(system):
+    return vessel_bounds(system.walls)

@@ -1,0 +1,292 @@
+"""Material genesis (issue 4): servo walls, the packing phases, materials on disk, bad input.
+
+The specimens here are small (about 50 grains of the AG grading in a 60 x 60 x 90 mm box)
+so that a whole genesis runs in seconds; the full AG / AG_SS20 materials are run by
+benchmarks/genesis_table.py.
+"""
+import dataclasses
+import os
+
+import h5py
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxdem import validation as V
+from jaxdem.bodies import box_walls, make_spheres
+from jaxdem.bodies.vessel import servo_state, vessel_lengths, wall_stress
+from jaxdem.dynamics.control import make_control, servo_error
+from jaxdem.dynamics.step import average_ratio, make_step
+from jaxdem.procedures import genesis as G
+from jaxdem.scene import PairInteraction, Scene, TimestepPolicy, hill_params, make_system
+from jaxdem.simulate import Simulation
+
+GRID_TOML = os.path.join(os.path.dirname(__file__), "..", "configs", "grids", "ss20_pb.toml")
+
+
+def small_config(grid=None, **packing):
+    raw = dict(name="small", grains=dict(fric=0.4, damping=0.7),
+               grading=dict(kind="uniform", d_lo=0.014, d_hi=0.020),
+               vessel=dict(kind="polyaxial", size=[0.06, 0.06, 0.09], emod=5e8),
+               packing=dict(dict(seed=3, pressure=2e5, cloud_porosity=0.58, n_lim=60000,
+                                 check_every=250), **packing))
+    if grid:
+        raw["grid"] = grid
+    return G.material_from_dict(raw, base_dir=os.path.dirname(GRID_TOML))
+
+
+@pytest.fixture(scope="module")
+def small_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("genesis")
+    summary, gen = G.run_genesis(small_config(), str(out), progress=False)
+    return summary, gen, out
+
+
+# -- servo ----------------------------------------------------------------------------------
+
+def _one_ball_in_box(target, v_lim=0.5):
+    """One fixed ball in the middle of a box whose six walls start 2 mm away from it."""
+    r = 0.01
+    b = make_spheres([[0.0, 0.0, 0.0]], [r], fixed=np.ones((1, 6), bool))
+    walls = box_walls(np.full(3, -(r + 0.002)), np.full(3, r + 0.002), emod=5e8)
+    sc = Scene((), (-0.05,) * 3, (0.05,) * 3, skin=1e-3,
+               timestep=TimestepPolicy("fixed"), servo=True)
+    c = make_control(walls, target=target, active=True, v_lim=v_lim)
+    return sc, make_system(sc, b, walls, (), dt=2e-6, control=c)
+
+
+def test_servo_closes_at_v_lim_then_holds_the_target_pressure():
+    """With no wall contact the servo closes at exactly v_lim; once touching, the gain
+    G = alpha A / (sum k dt) drives the pressure to the target. The single ball is held, so
+    the end state is exact: P = k_n delta / A with the linear facet law k_n = pi R E*
+    (physics.md §2). Tolerance 1e-6: the servo's fixed point, reached geometrically."""
+    target = 2e5
+    sc, s = _one_ball_in_box(target)
+    sim = Simulation(sc, s)
+    sim.run(1)
+    w = sim.system.walls
+    speed = np.linalg.norm(np.asarray(w.velocity), axis=1)
+    np.testing.assert_allclose(speed, 0.5, rtol=1e-12)
+    # still closing after 1.5 mm of travel at 0.5 m/s: 1500 steps of 2e-6 s
+    sim.run(1499)
+    assert np.all(np.asarray(servo_state(sim.system.walls)[1]) == 0)
+    sim.run(6000)
+    st = sim.system
+    p, kn, area = (np.asarray(a) for a in servo_state(st.walls))
+    assert float(servo_error(st)) < 1e-6
+    L = np.asarray(vessel_lengths(st.walls))
+    delta = 0.5 * (2 * 0.01 - L)                  # overlap with each wall
+    k = np.pi * 0.01 * 5e8
+    np.testing.assert_allclose(k * delta / (0.5 * area), target, rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(wall_stress(st.walls)), -target, rtol=1e-6)
+
+
+def test_servo_gain_formula():
+    """The gain after a refresh step equals alpha * A / (sum k_n * dt) (physics.md §6.2),
+    to round-off (1e-12)."""
+    sc, s = _one_ball_in_box(1e5)
+    sim = Simulation(sc, s)
+    sim.run(3500)              # the walls touch after 2 mm at 0.5 m/s: 2000 steps
+    st = sim.system
+    _, kn, area = (np.asarray(a) for a in servo_state(st.walls))
+    assert np.all(kn > 0)
+    # advance to just after a refresh step (step % 25 == 0)
+    sim.run(25 - int(st.step) % 25)
+    st = sim.system
+    _, kn, area = (np.asarray(a) for a in servo_state(st.walls))
+    want = 0.5 * area / (kn * float(st.dt_prev))
+    np.testing.assert_allclose(np.asarray(st.control.gain), want, rtol=1e-12)
+
+
+def test_servo_traced_only_in_servo_scenes():
+    """The vessel_control scope appears in the compiled step only when Scene.servo is set."""
+    sc, s = _one_ball_in_box(1e5)
+    txt = jax.jit(make_step(sc)).lower(Simulation(sc, s).system).as_text(debug_info=True)
+    assert "vessel_control" in txt
+    sc2 = dataclasses.replace(sc, servo=False)
+    s2 = s.replace(control=None)
+    txt2 = jax.jit(make_step(sc2)).lower(Simulation(sc2, s2).system).as_text(debug_info=True)
+    assert "vessel_control" not in txt2
+
+
+def test_control_mismatch_is_a_config_error():
+    sc, s = _one_ball_in_box(1e5)
+    with pytest.raises(V.ConfigError, match="control"):
+        make_system(dataclasses.replace(sc, servo=False), s.bodies, s.walls, (), control=s.control)
+    with pytest.raises(V.ConfigError, match="servo.target"):
+        make_control(s.walls, target=0.0, active=True)
+
+
+# -- a whole genesis ------------------------------------------------------------------------
+
+def test_small_genesis_converges_and_reports(small_run):
+    """Every phase's criterion holds where the phase ended; the material is at the target
+    pressure (walls within eps_P = 1e-2 at the end of confinement; the finalization changes
+    friction only, so allow 2 eps_P after it) and in equilibrium (aratio <= 8e-3)."""
+    summary, gen, out = small_run
+    r = summary["report"]
+    assert [p["phase"] for p in summary["phases"]] == ["calm", "relax", "confine", "finalize"]
+    assert r["aratio"] <= gen.cfg.packing.aratio
+    assert abs(-r["wall_mean_stress_Pa"] / 2e5 - 1) <= 2 * gen.cfg.packing.tol_pressure
+    rec = gen.records()
+    confine = np.nonzero(rec["phase"][:, 0] == 2)[0]
+    assert rec["servo_error"][confine[-1], 0] <= gen.cfg.packing.tol_pressure
+    assert rec["aratio"][confine[-1], 0] <= gen.cfg.packing.aratio
+    # a frictionless pack of near-uniform spheres: porosity between RCP-like and loose values
+    assert 0.30 < r["porosity"] < 0.45
+    assert r["coordination"] > 4.0
+    assert r["contacts_grain-grain"] > r["n_grains"]
+    assert r["measured_mean_stress_Pa"] < 0
+    # the grains the cloud made, less any expelled while calming
+    assert r["n_grains"] == summary["cloud"]["n_grains"] - sum(summary["deleted_grains"])
+    for f in ("material.h5", "summary.json", "mean_stress.png", "material.png"):
+        assert os.path.exists(os.path.join(out, f))
+    # friction: mu_CA during confinement, mu afterwards
+    assert float(gen.sim.systems.params[0].fric[0]) == 0.4
+
+
+def test_material_round_trip_is_bit_exact(small_run):
+    """Every leaf of the saved System (bodies, walls, contacts with shear and moisture
+    history, servo state) comes back with the same dtype and bits."""
+    summary, gen, out = small_run
+    scene, system, cfg, grid = G.load_material(os.path.join(out, "material.h5"))
+    want = G.member_system(gen.sim.systems, 0)
+    a, ta = jax.tree_util.tree_flatten(want)
+    b, tb = jax.tree_util.tree_flatten(system)
+    assert ta == tb
+    for x, y in zip(a, b):
+        x, y = np.asarray(x), np.asarray(y)
+        assert x.dtype == y.dtype and x.shape == y.shape
+        assert np.array_equal(x, y)
+    assert cfg.name == "small" and scene == gen.scene
+    with h5py.File(os.path.join(out, "material.h5"), "r") as f:
+        assert "history" in f and "system" in f
+
+
+def test_checkpoint_resume_is_bit_exact(tmp_path):
+    """A genesis interrupted after a checkpoint and resumed from it ends in exactly the state
+    of the uninterrupted run (same chunks, same pair lists, same arithmetic)."""
+    cfg = small_config(n_lim=60000)
+    _, ref = G.run_genesis(cfg, str(tmp_path / "ref"), progress=False)
+
+    ckpt = str(tmp_path / "ckpt.h5")
+    gen = G.Genesis(cfg, progress=False, checkpoint=ckpt, checkpoint_every=1000)
+    stop_at = int(ref.sim.systems.step[0]) // 2
+    real_record = gen._record
+
+    def interrupted():
+        if int(gen.sim.systems.step[0]) >= stop_at:
+            raise KeyboardInterrupt
+        return real_record()
+
+    gen._record = interrupted
+    with pytest.raises(KeyboardInterrupt):
+        gen.run()
+    resumed = G.Genesis.resume(ckpt, cfg, progress=False)
+    assert 0 < int(resumed.sim.systems.step[0]) < int(ref.sim.systems.step[0])
+    resumed.run()
+    a = jax.tree_util.tree_leaves(ref.sim.systems.bodies)
+    b = jax.tree_util.tree_leaves(resumed.sim.systems.bodies)
+    for x, y in zip(a, b):
+        assert np.array_equal(np.asarray(x), np.asarray(y))
+    assert int(resumed.sim.systems.step[0]) == int(ref.sim.systems.step[0])
+
+
+def test_n_lim_stops_with_the_state_saved(tmp_path):
+    """A phase that cannot converge in n_lim steps raises GenesisError naming the phase and
+    its criterion, and leaves a loadable state."""
+    cfg = small_config(n_lim=500)
+    with pytest.raises(G.GenesisError, match="did not converge within n_lim = 500") as exc:
+        G.run_genesis(cfg, str(tmp_path), progress=False)
+    msg = str(exc.value)
+    assert "criterion" in msg and exc.value.path and os.path.exists(exc.value.path)
+    with h5py.File(exc.value.path, "r") as f:
+        assert "system" in f
+
+
+def test_ensemble_members_are_one_vmapped_program():
+    """Two members with different seed, mu_CA and pressure (resample mode: a fixed grain
+    count) run as one batch; each ends at its own pressure within eps_P (and the servo
+    targets are the traced per-member values)."""
+    cfg = small_config(exclusion="resample", n_lim=80000)
+    members = [G.Member(seed=1, fric_ca=0.0, pressure=2e5), G.Member(seed=2, fric_ca=0.2, pressure=4e5)]
+    gen = G.Genesis(cfg, members, progress=False)
+    gen.run()
+    rec = gen.records()
+    confine = np.nonzero(rec["phase"][:, 0] == 2)[0][-1]
+    np.testing.assert_allclose(rec["wall_pressure"][confine], [2e5, 4e5], rtol=cfg.packing.tol_pressure * 1.5)
+    np.testing.assert_array_equal(np.asarray(gen.sim.systems.control.target), [[2e5] * 3, [4e5] * 3])
+    # different seeds: different packings
+    x = np.asarray(gen.sim.systems.bodies.position)
+    assert not np.allclose(x[0], x[1])
+
+
+# -- grid embedment -------------------------------------------------------------------------
+
+def _small_grid_toml(tmp_path):
+    text = open(GRID_TOML).read()
+    path = tmp_path / "grid.toml"
+    # one {2,2} grid (a single aperture) centred in the small vessel
+    text = text.replace("n_g = 3 ", "n_g = 1 ").replace("n_x = 3 ", "n_x = 2 ").replace(
+        "n_y = 3\n", "n_y = 2\n").replace("c = [-0.039, -0.039, -0.060]", "c = [-0.0195, -0.0195, 0.0]")
+    path.write_text(text)
+    return str(path)
+
+
+def test_grid_embedment_bonds_follow_the_grains(tmp_path):
+    """The grid's bonds join grid balls (indices after the grains), the grid is fixed until
+    the embed phase and free afterwards, and it stores strain energy at the end."""
+    cfg = small_config(grid=dict(config=_small_grid_toml(tmp_path)), cloud_porosity=0.5,
+                       grid_density_scale=100.0, n_lim=80000)
+    scene, systems, info, grid = G.build(cfg)
+    s = G.member_system(systems, 0)
+    n = info["n_grains"]
+    idx = np.asarray(s.bonds[0].idx)
+    assert idx.min() >= n and idx.max() == n + grid.n_balls - 1
+    np.testing.assert_array_equal(idx - n, grid.bonds.T)
+    assert np.asarray(s.bodies.fixed)[n:].all() and not np.asarray(s.bodies.fixed)[:n].any()
+    x = np.asarray(s.bodies.position)[:n]
+    r = np.asarray(s.bodies.radius)[:n]
+    assert not grid.exclusion_contains(x, r).any()
+    gen = G.Genesis(cfg, progress=False)
+    gen.run()
+    st = G.member_system(gen.sim.systems, 0)
+    assert [p["phase"] for p in gen.phase_log] == ["calm", "relax", "confine", "embed", "finalize"]
+    assert not np.asarray(st.bodies.fixed).any()
+    rep = G.material_report(gen.scene, st, gen.regions)
+    assert rep["grid_strain_energy_J"] > 0
+    assert rep["contacts_grain-grid"] > 0 and rep["contacts_bond:grid"] == grid.n_bonds
+
+
+# -- bad input ------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("change, field", [
+    (dict(packing=dict(pressure=0.0)), "packing.pressure"),
+    (dict(packing=dict(pressure=-1e5)), "packing.pressure"),
+    (dict(packing=dict(cloud_porosity=1.2)), "packing.cloud_porosity"),
+    (dict(grading=dict(kind="binned", bins=[[0.01, 0.02, 0.5], [0.02, 0.03, 0.4]])), "grading.bins"),
+    (dict(vessel=dict(kind="box")), "vessel.kind"),
+    (dict(packing=dict(exclusion="keep")), "packing.exclusion"),
+    (dict(colour="red"), "unknown field"),
+])
+def test_bad_material_input_names_the_field(change, field):
+    raw = dict(name="bad", grading=dict(kind="uniform", d_lo=0.014, d_hi=0.020))
+    for k, v in change.items():
+        raw[k] = dict(raw.get(k, {}), **v) if isinstance(v, dict) else v
+    with pytest.raises(V.ConfigError, match=field):
+        G.build(G.material_from_dict(raw))
+
+
+def test_grid_outside_vessel_is_a_config_error():
+    cfg = small_config(grid=dict(config=GRID_TOML))      # the 3-grid AG set in a 60 mm box
+    with pytest.raises(V.ConfigError, match="grid"):
+        G.build(cfg)
+
+
+def test_unreachable_cloud_porosity_is_a_config_error(tmp_path):
+    """With the grid's exclusion region taking part of the vessel, a nearly solid cloud
+    cannot be placed."""
+    cfg = small_config(grid=dict(config=_small_grid_toml(tmp_path)), cloud_porosity=0.001)
+    with pytest.raises(V.ConfigError, match="cannot be reached"):
+        G.build(cfg)
