@@ -3,4 +3,5 @@
 set -euo pipefail
 cd "$(dirname "$0")"
 ./setup.sh
-.venv/bin/jaxdem compress configs/compress.toml --out runs/compress "$@"
+# the AG material of memo §3.1: ~550 grains packed at 1 MPa in a servo-controlled vessel
+.venv/bin/jaxdem genesis configs/materials/ag.toml --out runs/ag "$@"

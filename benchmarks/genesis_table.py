@@ -65,6 +65,10 @@ def main():
     t_start = time.perf_counter()
     load_before = "%.1f" % os.getloadavg()[0]
     results = {}
+    old = os.path.join(OUT, "genesis.json")
+    if args.only and os.path.exists(old):      # rerun one material, keep the others' rows
+        with open(old) as fh:
+            results = json.load(fh)["runs"]
     for name, toml, over in RUNS:
         if args.only and name != args.only:
             continue
@@ -82,7 +86,7 @@ def main():
     os.makedirs(OUT, exist_ok=True)
     with open(os.path.join(OUT, "genesis.json"), "w") as fh:
         json.dump(dict(meta=meta, runs=results), fh, indent=2)
-    names = list(results)
+    names = [n for n, _, _ in RUNS if n in results]
     lines = ["# Material genesis against the memo (§3.1)", "",
              f"`python benchmarks/genesis_table.py`, float64. " + run_header(meta), "",
              "AG_SS20_scaled: grid-ball masses x100 during packing [PROP, physics.md §5.3], "

@@ -19,7 +19,7 @@ import numpy as np
 
 from jaxdem.bodies.spheres import GRAIN
 from jaxdem.dynamics.integrate import advance_motion
-from jaxdem.dynamics.step import (OK, STATUS_TEXT, TOO_FAST, initialize, make_step, refresh,
+from jaxdem.dynamics.step import (OK, STATUS_TEXT, TOO_FAST, make_step, restart,
                                   stability_status, velocity_kick)
 from jaxdem.contacts.geometry import PairHistory
 from jaxdem.neighbors.pairs import PairFinder, PairList, remap_history
@@ -91,8 +91,9 @@ def _compiled(scene, record_fn, chunk, batched=True):
                 buf = jax.tree_util.tree_map(lambda a: a[:, None], buf)
         return i, s, code, bd, ok, buf
 
-    init = jax.jit(jax.vmap(partial(initialize, scene)))
-    again = jax.jit(jax.vmap(partial(refresh, scene)))
+    restart_all = jax.jit(jax.vmap(partial(restart, scene)))
+    init = lambda s: restart_all(s, jnp.ones(s.dt.shape, bool))
+    again = lambda s: restart_all(s, jnp.zeros(s.dt.shape, bool))
     return run, init, again
 
 
@@ -109,14 +110,15 @@ def _remapper(n_bodies):
 _FINDERS = {}
 
 
-def _finder(lo, hi, cut, skin, group, groups, multiplier, exclude, n, extra):
+def _finder(lo, hi, cut, skin, group, groups, multiplier, exclude, n, extra, pair_multiplier=None):
     """A PairFinder for these settings, its compiled rebuild shared with earlier Simulations
     of the same scene (building one costs seconds of compilation); the capacity is own."""
     key = (tuple(lo), tuple(hi), cut, skin, None if group is None else group.tobytes(),
-           tuple(groups), multiplier, None if exclude is None else exclude.tobytes(), n, extra)
+           tuple(groups), multiplier, None if exclude is None else exclude.tobytes(), n, extra,
+           pair_multiplier)
     if key not in _FINDERS:
         _FINDERS[key] = PairFinder(lo, hi, cut, skin, group, groups, multiplier, exclude=exclude,
-                                   n_bodies=n, reach_extra=extra)
+                                   n_bodies=n, reach_extra=extra, pair_multiplier=pair_multiplier)
     f = copy.copy(_FINDERS[key])
     f.capacity = None
     return f
@@ -134,7 +136,7 @@ class Simulation:
     """
 
     def __init__(self, scene, system, batched=False, record=None, chunk=256,
-                 capacity_multiplier=1.5):
+                 capacity_multiplier=1.5, pair_multiplier=None):
         self.scene, self.batched, self.record, self.chunk = scene, batched, record, int(chunk)
         self._run, self._init, self._refresh = _compiled(scene, record, self.chunk, batched)
         systems = _batched(system, batched)
@@ -157,7 +159,7 @@ class Simulation:
                                         group if needs_mask else None, inter.groups,
                                         capacity_multiplier,
                                         bonded if tuple(sorted(inter.groups)) in bonded_groups else None,
-                                        len(group), extra))
+                                        len(group), extra, pair_multiplier))
         xs, rs = systems.bodies.position, systems.bodies.radius
         self.nbrs = [f.allocate(xs) for f in self.finders]
         idxs = [f.compact(xs, rs, nb.idx, grow=True)[0] for f, nb in zip(self.finders, self.nbrs)]

@@ -82,6 +82,48 @@ def test_servo_closes_at_v_lim_then_holds_the_target_pressure():
     np.testing.assert_allclose(np.asarray(wall_stress(st.walls)), -target, rtol=1e-6)
 
 
+def test_cylinder_servo_reaches_radial_and_axial_targets():
+    """Cylindrical vessel: four held balls at radius 30 mm in the mid-plane; the cylinder
+    wall servo (radius) and the platen servo (z) reach their own targets. End state exact:
+    P_r = 4 k delta_r / (2 pi R_c H) and P_z = 4 k delta_z / (pi R_c^2) with k = pi R E*
+    (tolerance 1e-6: the servo's fixed point)."""
+    from jaxdem.bodies import cylinder_vessel
+    r, ring = 0.01, 0.03
+    ang = np.arange(4) * np.pi / 2
+    x = np.stack([ring * np.cos(ang), ring * np.sin(ang), np.zeros(4)], 1)
+    b = make_spheres(x, [r] * 4, fixed=np.ones((4, 6), bool))
+    walls = cylinder_vessel(np.zeros(3), ring + r + 0.002, 2 * r + 0.004, emod=5e8)
+    sc = Scene((), (-0.1,) * 3, (0.1,) * 3, skin=1e-3, timestep=TimestepPolicy("fixed"), servo=True)
+    target = np.array([1e5, 3e5])                        # (r, z)
+    c = make_control(walls, target=target, active=True, v_lim=0.5)
+    sim = Simulation(sc, make_system(sc, b, walls, (), dt=2e-6, control=c))
+    sim.run(12000)
+    st = sim.system
+    assert float(servo_error(st)) < 1e-6
+    L = np.asarray(vessel_lengths(st.walls))            # (D, D, H)
+    k = np.pi * r * 5e8
+    d_r = ring + r - 0.5 * L[0]
+    d_z = r - 0.5 * L[2]
+    np.testing.assert_allclose(4 * k * d_r / (np.pi * L[0] * L[2]), target[0], rtol=1e-6)
+    np.testing.assert_allclose(4 * k * d_z / (0.25 * np.pi * L[0] ** 2), target[1], rtol=1e-6)
+    sig = np.asarray(wall_stress(st.walls))
+    np.testing.assert_allclose(sig, -target[[0, 0, 1]], rtol=1e-6)
+
+
+def test_wall_strain_of_a_moved_box():
+    """Engineering strains (L - L0)/L0 and the volumetric strain of a box whose walls moved
+    by known amounts (exact up to round-off)."""
+    from jaxdem.bodies.vessel import wall_strain
+    lo, hi = np.array([-0.05, -0.05, -0.1]), np.array([0.05, 0.05, 0.1])
+    w = box_walls(lo, hi, emod=5e8)
+    shift = np.array([[0.001, 0, 0], [-0.001, 0, 0], [0, 0.002, 0], [0, 0, 0], [0, 0, 0.004], [0, 0, 0]])
+    w2 = w.replace(point=w.point + shift)
+    eps = np.asarray(wall_strain(w2, np.asarray(vessel_lengths(w))))
+    want = np.array([-0.002 / 0.1, -0.002 / 0.1, -0.004 / 0.2])
+    np.testing.assert_allclose(eps[:3], want, rtol=1e-12)
+    np.testing.assert_allclose(eps[3], np.prod(1 + want) - 1, rtol=1e-12)
+
+
 def test_servo_gain_formula():
     """The gain after a refresh step equals alpha * A / (sum k_n * dt) (physics.md §6.2),
     to round-off (1e-12)."""
@@ -138,6 +180,10 @@ def test_small_genesis_converges_and_reports(small_run):
     assert r["coordination"] > 4.0
     assert r["contacts_grain-grain"] > r["n_grains"]
     assert r["measured_mean_stress_Pa"] < 0
+    # the Love average over the whole vessel (contacts and wall contacts) is the wall stress
+    # in equilibrium; the unbalanced forces (aratio <= 8e-3) allow a few per mille
+    print("vessel average / wall", r["vessel_average_mean_stress_Pa"] / r["wall_mean_stress_Pa"])
+    assert abs(r["vessel_average_mean_stress_Pa"] / r["wall_mean_stress_Pa"] - 1) < 1e-2
     # the grains the cloud made, less any expelled while calming
     assert r["n_grains"] == summary["cloud"]["n_grains"] - sum(summary["deleted_grains"])
     for f in ("material.h5", "summary.json", "mean_stress.png", "material.png"):
@@ -290,3 +336,48 @@ def test_unreachable_cloud_porosity_is_a_config_error(tmp_path):
     cfg = small_config(grid=dict(config=_small_grid_toml(tmp_path)), cloud_porosity=0.001)
     with pytest.raises(V.ConfigError, match="cannot be reached"):
         G.build(cfg)
+
+
+SMALL_TOML = """
+[material]
+name = "small"
+[material.grains]
+fric = 0.4
+damping = 0.7
+[material.grading]
+kind = "uniform"
+d_lo = 0.014
+d_hi = 0.020
+[material.vessel]
+kind = "polyaxial"
+size = [0.06, 0.06, 0.09]
+emod = 5.0e8
+[material.packing]
+seed = 3
+pressure = 2.0e5
+cloud_porosity = 0.58
+n_lim = 60000
+check_every = 250
+"""
+
+
+def test_cli_genesis_writes_material_summary_and_figures(tmp_path, capsys):
+    """`jaxdem genesis CONFIG --out DIR` (the same small material as above, so the compiled
+    step is shared): exit 0 and the three kinds of output; with --n-lim too small, exit 3
+    and a message naming the criterion; a bad field, exit 2."""
+    from jaxdem.cli import main
+    import json
+    cfg = tmp_path / "small.toml"
+    cfg.write_text(SMALL_TOML)
+    out = tmp_path / "out"
+    assert main(["genesis", str(cfg), "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["report"]["n_grains"] > 30
+    for f in ("material.h5", "mean_stress.png", "material.png"):
+        assert (out / f).exists()
+    assert main(["genesis", str(cfg), "--out", str(tmp_path / "fail"), "--n-lim", "300"]) == 3
+    assert "criterion" in capsys.readouterr().err
+    bad = tmp_path / "bad.toml"
+    bad.write_text(SMALL_TOML.replace("pressure = 2.0e5", "pressure = -1.0"))
+    assert main(["genesis", str(bad), "--out", str(tmp_path / "bad")]) == 2
+    assert "packing.pressure" in capsys.readouterr().err

@@ -43,33 +43,34 @@ def _next_dt(scene, system, b, stiffness):
     return auto_timestep(scene.timestep, b, stiffness, _wall_speed(system.walls), scene.skin)
 
 
-def initialize(scene, system):
-    """Evaluate contacts at the initial positions (no shear increment) and open the ledger."""
+def restart(scene, system, fresh):
+    """Evaluate contacts at the current positions (no shear increment) and restart the
+    leapfrog stagger. fresh (traced bool): open the energy ledger (a new system), else book
+    the jump in stored energy as energy put in, so the balance still closes (after the
+    caller changed the state, e.g. make_wet or a new friction). One function for both, so a
+    scene compiles its contact kernels once for either use."""
     system, sums, _, _ = evaluate_contacts(scene, system, jnp.zeros((), system.dt.dtype))
     b, _ = _resultants(system, sums, system.bodies)
     ke = kinetic_energy(b, b.velocity, b.omega)
-    e = system.energy.replace(kinetic=ke, strain=sums.strain, initial=ke + sums.strain,
-                              exchanged=ke + sums.strain)
+    e = system.energy
+    jump = sums.strain - system.strain
+    e = e.replace(kinetic=jnp.where(fresh, ke, e.kinetic), strain=sums.strain,
+                  initial=jnp.where(fresh, ke + sums.strain, e.initial + jump),
+                  exchanged=jnp.where(fresh, ke + sums.strain, e.exchanged + jnp.abs(jump)))
     system = system.replace(bodies=b, strain=sums.strain, stiffness=sums.stiffness,
                             load=sums.load, bond_strain=sums.bond_strain, energy=e)
     dt = _next_dt(scene, system, b, sums.stiffness)
     return system.replace(dt=dt, dt_prev=dt)
 
 
+def initialize(scene, system):
+    """Evaluate contacts at the initial positions and open the ledger."""
+    return restart(scene, system, True)
+
+
 def refresh(scene, system):
-    """Re-evaluate contacts after the caller changed the state (e.g. make_wet, a new
-    friction): forces, stiffnesses and dt follow; the ledger books the jump in stored
-    energy as energy put in, so the balance still closes."""
-    system, sums, _, _ = evaluate_contacts(scene, system, jnp.zeros((), system.dt.dtype))
-    b, _ = _resultants(system, sums, system.bodies)
-    e = system.energy
-    jump = sums.strain - system.strain
-    e = e.replace(initial=e.initial + jump, exchanged=e.exchanged + jnp.abs(jump),
-                  strain=sums.strain)
-    system = system.replace(bodies=b, strain=sums.strain, stiffness=sums.stiffness,
-                            load=sums.load, bond_strain=sums.bond_strain, energy=e)
-    dt = _next_dt(scene, system, b, sums.stiffness)
-    return system.replace(dt=dt, dt_prev=dt)     # the forces changed: restart the stagger
+    """Re-evaluate contacts after the caller changed the state (see `restart`)."""
+    return restart(scene, system, False)
 
 
 def velocity_kick(scene, system):

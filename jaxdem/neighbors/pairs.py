@@ -143,12 +143,16 @@ class PairFinder:
     """
 
     def __init__(self, domain_lo, domain_hi, r_cutoff, skin, group=None, groups=(0, 0),
-                 capacity_multiplier=1.5, exclude=None, n_bodies=None, reach_extra=0.0):
+                 capacity_multiplier=1.5, exclude=None, n_bodies=None, reach_extra=0.0,
+                 pair_multiplier=None):
         """group/groups: keep only pairs between bodies of these two groups. exclude: (2, B)
         pairs that must never appear (bonded pairs: they interact through their bond);
         it needs n_bodies. reach_extra c: a pair interacts out to R_i + R_j + c min(R_i, R_j)
         (the rupture range of wet bridges); jax-md's single cutoff must cover the largest."""
         self.capacity_multiplier = float(capacity_multiplier)
+        # headroom of our compacted list (every slot costs a kernel evaluation each step);
+        # capacity_multiplier sizes jax-md's candidate buffers (they cost only at rebuilds)
+        self.pair_multiplier = float(pair_multiplier or capacity_multiplier)
         self.reach_extra = float(reach_extra)
         self.capacity = None
         from jax_md import partition, space  # heavy import, only where lists are built
@@ -223,6 +227,6 @@ class PairFinder:
         if grow or self.capacity is None or need > self.capacity:
             if not grow and self.capacity is not None:
                 return None, True
-            self.capacity = max(int(np.ceil(need * self.capacity_multiplier)) + 8, 8)
+            self.capacity = max(int(np.ceil(need * self.pair_multiplier)) + 8, 8)
         idx = _compact_pairs(xs, rs, cand, self.skin, self.reach_extra, self.capacity)
         return idx, False

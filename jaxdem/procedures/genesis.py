@@ -24,7 +24,7 @@ import json
 import os
 import time
 import tomllib
-from functools import lru_cache
+from functools import lru_cache, partial
 from typing import Optional, Tuple
 
 import jax
@@ -39,7 +39,7 @@ from jaxdem.dynamics.control import make_control, servo_error
 from jaxdem.dynamics.forces import contact_forces, pair_geometry
 from jaxdem.dynamics.step import average_ratio
 from jaxdem.grid import generate_grid_set, load_grid_config
-from jaxdem.measure import measure_regions, vessel_regions
+from jaxdem.measure import measure_regions, vessel_average_stress, vessel_regions
 from jaxdem.procedures.grading import Grading
 from jaxdem.procedures.packing import VesselShape, check_inside, grain_cloud, grid_exclusion_volume
 from jaxdem.scene import (BondInteraction, PairInteraction, Scene, TimestepPolicy, hill_params,
@@ -47,9 +47,10 @@ from jaxdem.scene import (BondInteraction, PairInteraction, Scene, TimestepPolic
 from jaxdem.simulate import ConvergenceError, Simulation
 
 PHASES = ("calm", "relax", "confine", "embed", "finalize")
-# pair-list headroom: the packing densifies from the cloud to the final state, and every
-# growth of a list changes array shapes (a recompile), so start with room to spare
-CAPACITY = 4.0
+# list headroom: the packing densifies from the cloud to the final state, and every growth of
+# a list changes array shapes (a recompile). jax-md's candidate buffers cost only at
+# rebuilds, so they get ample room; our compacted pair list costs every step, so less.
+CAPACITY, PAIR_CAPACITY = 4.0, 2.0
 
 
 class GenesisError(ConvergenceError):
@@ -394,11 +395,8 @@ def _set_fric(s, mu):
     return s.replace(params=tuple(params))
 
 
-def _calm_on(s):
-    return s.replace(control=s.control.replace(calm_every=s.control.calm_every * 0 + CALM[0]))
-
-
-CALM = [5]
+def _calm(s, every):
+    return s.replace(control=s.control.replace(calm_every=every.astype(jnp.int32)))
 
 
 def _calm_off(s):
@@ -431,9 +429,10 @@ def _still_grains(s):
 def enter_phase(sim, cfg, phase, members):
     """Apply the entry action of a phase to every member."""
     dtype = sim.systems.dt.dtype
+    n = len(members)
     if phase == "calm":
-        CALM[0] = cfg.packing.calm_every
-        sim.apply(lambda s: _calm_on(_set_fric(s, jnp.zeros((), dtype))))
+        every = jnp.full((n,), cfg.packing.calm_every, jnp.int32)
+        sim.apply(lambda s, k: _calm(_set_fric(s, jnp.zeros((), dtype)), k), every)
     elif phase == "relax":
         sim.apply(_calm_off)
     elif phase == "confine":
@@ -442,7 +441,7 @@ def enter_phase(sim, cfg, phase, members):
     elif phase == "embed":
         sim.apply(lambda s: _servo(_free_grid(s), True))
     elif phase == "finalize":
-        mu = jnp.full((len(members),), cfg.grains.fric, dtype)
+        mu = jnp.full((n,), cfg.grains.fric, dtype)
         sim.apply(lambda s, mu: _still_grains(_servo(_set_fric(s, mu), False)), mu)
 
 
@@ -501,9 +500,16 @@ def _monitor(scene):
     return jax.jit(jax.vmap(one, in_axes=(0, None)))
 
 
+@partial(jax.jit, static_argnums=0)
+def _report_arrays(scene, system, regions):
+    """Everything the report needs from the device, in one compiled function."""
+    return (contact_forces(scene, system), measure_regions(scene, system, regions),
+            vessel_average_stress(scene, system))
+
+
 def material_report(scene, system, regions):
     """Host summary of one finished specimen (numbers against memo §3.1)."""
-    lists = contact_forces(scene, system)
+    lists, m, whole = _report_arrays(scene, system, regions)
     out = {}
     names = [i.name for i in scene.interactions] + [f"bond:{b.name}" for b in scene.bonds]
     for name, c in zip(names, lists):
@@ -511,13 +517,14 @@ def material_report(scene, system, regions):
         f = np.linalg.norm(np.asarray(c.force), axis=-1)
         out[f"contacts_{name}"] = int(act.sum())
         out[f"max_force_{name}_N"] = float(f[act].max()) if act.any() else 0.0
-    m = measure_regions(scene, system, regions)
     sm = np.trace(np.asarray(m.stress), axis1=-2, axis2=-1) / 3.0
     sa, sr, swm, sd = (float(v) for v in stress_invariants(wall_stress(system.walls)))
     b = system.bodies
     grains = np.asarray(b.group) == GRAIN
+    whole = np.trace(np.asarray(whole)) / 3.0
     out.update(
         n_grains=int(grains.sum()), n_grid_balls=int((~grains).sum()),
+        vessel_average_mean_stress_Pa=float(whole),
         porosity=float(np.mean(np.asarray(m.porosity))),
         porosity_regions=[float(v) for v in np.asarray(m.porosity)],
         coordination=float(np.mean(np.asarray(m.coordination))),
@@ -547,8 +554,7 @@ class Genesis:
             systems = state
         lo, hi = cfg.vessel.shape().bounds()
         self.regions = vessel_regions(lo, hi, dtype=_dtype(cfg))
-        self.sim = Simulation(self.scene, systems, batched=True, chunk=cfg.packing.check_every,
-                              capacity_multiplier=CAPACITY)
+        self.sim = _simulation(self.scene, systems, cfg)
         self.monitor = _monitor(self.scene)
         self.history = []
         self.phase_log = []
@@ -633,9 +639,7 @@ class Genesis:
             print(f"[{self.cfg.name}] deleting {int(counts[0])} grains expelled while calming",
                   flush=True)
         new = remove_bodies(member_system(sys_, 0), ~out[0])
-        self.sim = Simulation(self.scene, jax.tree_util.tree_map(lambda a: a[None], new),
-                              batched=True, chunk=self.cfg.packing.check_every,
-                              capacity_multiplier=CAPACITY)
+        self.sim = _simulation(self.scene, jax.tree_util.tree_map(lambda a: a[None], new), self.cfg)
         self.sim.apply(lambda s: s)          # forces without the deleted grains
         self._rebuilds0 = 0
 
@@ -688,6 +692,15 @@ class Genesis:
             if self.checkpoint:
                 self.save(self.checkpoint)
         return self
+
+
+def _simulation(scene, systems, cfg):
+    """The driver for stacked member systems: a single member runs the plain (unvmapped)
+    step, which is ~1.4x faster; `sim.systems` keeps the leading member axis either way."""
+    batched = systems.dt.shape[0] > 1
+    state = systems if batched else member_system(systems, 0)
+    return Simulation(scene, state, batched=batched, chunk=cfg.packing.check_every,
+                      capacity_multiplier=CAPACITY, pair_multiplier=PAIR_CAPACITY)
 
 
 @lru_cache(maxsize=None)
@@ -783,7 +796,14 @@ def write_figures(gen: Genesis, out_dir):
         ax.axvline(entry["start"], color="0.8", lw=0.8)
         ax.text(entry["start"], ax.get_ylim()[1] * 0.02, entry["phase"], rotation=90, fontsize=7,
                 color="0.4", va="bottom")
-    ax.axhline(gen.members[0].pressure / 1e6, color="0.5", ls="--", lw=0.8, label="P_m")
+    pm = gen.members[0].pressure / 1e6
+    ax.axhline(pm, color="0.5", ls="--", lw=0.8, label="P_m")
+    # the calm phase starts from cloud overlaps far above P_m: keep P_m's scale readable
+    top = float(np.nanmax(rec["measured_pressure"][:, 0])) / 1e6
+    ax.set_ylim(-0.05 * pm, 1.6 * pm)
+    if top > 1.6 * pm:
+        ax.text(0.99, 0.97, f"calm phase off scale (up to {top:.3g} MPa)", transform=ax.transAxes,
+                ha="right", va="top", fontsize=7, color="0.4")
     ax.set_xlabel("step")
     ax.set_ylabel("mean stress, compression + (MPa)")
     ax.set_title(f"{gen.cfg.name}: mean stress during genesis (cf. memo Fig. 37)")
@@ -798,21 +818,32 @@ def write_figures(gen: Genesis, out_dir):
     x = np.asarray(s.bodies.position)
     r = np.asarray(s.bodies.radius)
     grp = np.asarray(s.bodies.group)
+    gr = grp == GRAIN
     fig, axes = plt.subplots(1, 2, figsize=(8, 6))
     lo, hi = (np.asarray(v) for v in _bounds_now(s))
-    for ax, (a, b, lab) in zip(axes, ((0, 2, "x-z"), (1, 2, "y-z"))):
-        gr = grp == GRAIN
-        ax.add_collection(PatchCollection([Circle((x[k, a], x[k, b]), r[k]) for k in np.nonzero(gr)[0]],
-                                          facecolor="tan", edgecolor="0.3", lw=0.3, alpha=0.5))
+    mid = 0.5 * (lo + hi)
+    for ax, (a, b, cut, lab) in zip(axes, ((0, 2, 1, "x-z"), (1, 2, 0, "y-z"))):
+        # a section through the vessel centre: each ball cut by the plane shows its circle
+        d = x[:, cut] - mid[cut]
+        hit = np.abs(d) < r
+        rc = np.sqrt(np.maximum(r**2 - d**2, 0.0))
+        ax.add_collection(PatchCollection([Circle((x[k, a], x[k, b]), rc[k])
+                                           for k in np.nonzero(hit & gr)[0]],
+                                          facecolor="tan", edgecolor="0.3", lw=0.4))
         if (~gr).any():
-            ax.scatter(x[~gr, a], x[~gr, b], s=1.0, color="tab:red", label="grid balls")
+            ax.add_collection(PatchCollection([Circle((x[k, a], x[k, b]), rc[k])
+                                               for k in np.nonzero(hit & ~gr)[0]],
+                                              facecolor="tab:red", edgecolor="none"))
+            near = ~gr & (np.abs(d) < 0.5 * (hi[cut] - lo[cut]))
+            ax.scatter(x[near, a], x[near, b], s=0.3, color="tab:red", alpha=0.3,
+                       label="grid balls (all, projected)")
             ax.legend(loc="upper right", fontsize=7)
         ax.add_patch(plt.Rectangle((lo[a], lo[b]), hi[a] - lo[a], hi[b] - lo[b], fill=False,
                                    color="k", lw=1))
         ax.set_xlim(lo[a] - 0.01, hi[a] + 0.01)
         ax.set_ylim(lo[b] - 0.01, hi[b] + 0.01)
         ax.set_aspect("equal")
-        ax.set_title(f"{lab} projection")
+        ax.set_title(f"{lab} section through the centre")
         ax.set_xlabel("m")
     fig.suptitle(f"{gen.cfg.name} at the end of genesis: {int(gr.sum())} grains")
     fig.tight_layout()
