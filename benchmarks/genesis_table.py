@@ -44,6 +44,7 @@ ROWS = [
     ("wall mean stress (MPa)", lambda r: -r["wall_mean_stress_Pa"] / 1e6, 1.0, 1.0, "P_m"),
     ("measured mean stress (MPa)", lambda r: -r["measured_mean_stress_Pa"] / 1e6, 1.0, 1.0, "within 2 % of P_m"),
     ("measured / wall mean stress", lambda r: r["measured_mean_stress_Pa"] / r["wall_mean_stress_Pa"], 1.0, 1.0, "1"),
+    ("whole-vessel Love stress / wall (check)", lambda r: r["vessel_average_mean_stress_Pa"] / r["wall_mean_stress_Pa"], None, None, "1 in equilibrium"),
     ("grid strain energy (J)", "grid_strain_energy_J", None, 4.4, "memo 4.4"),
     ("max grain–grain force (N)", "max_force_grain-grain_N", 2000, 2000, "about 2000"),
     ("max grain–grid force (N)", "max_force_grain-grid_N", None, 250, "memo: 250 on the middle grid"),
@@ -61,7 +62,13 @@ def value(r, key):
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--only", default=None)
+    ap.add_argument("--table-only", action="store_true",
+                    help="rewrite genesis.md from genesis.json without running")
     args = ap.parse_args()
+    if args.table_only:
+        with open(os.path.join(OUT, "genesis.json")) as fh:
+            saved = json.load(fh)
+        return write_table(saved["runs"], saved["meta"])
     t_start = time.perf_counter()
     load_before = "%.1f" % os.getloadavg()[0]
     results = {}
@@ -86,6 +93,10 @@ def main():
     os.makedirs(OUT, exist_ok=True)
     with open(os.path.join(OUT, "genesis.json"), "w") as fh:
         json.dump(dict(meta=meta, runs=results), fh, indent=2)
+    return write_table(results, meta)
+
+
+def write_table(results, meta):
     names = [n for n, _, _ in RUNS if n in results]
     lines = ["# Material genesis against the memo (§3.1)", "",
              f"`python benchmarks/genesis_table.py`, float64. " + run_header(meta), "",

@@ -45,15 +45,26 @@ def small_run(tmp_path_factory):
 
 # -- servo ----------------------------------------------------------------------------------
 
-def _one_ball_in_box(target, v_lim=0.5):
+def _one_ball_in_box(target, v_lim=0.5, dtype=jnp.float64):
     """One fixed ball in the middle of a box whose six walls start 2 mm away from it."""
     r = 0.01
-    b = make_spheres([[0.0, 0.0, 0.0]], [r], fixed=np.ones((1, 6), bool))
-    walls = box_walls(np.full(3, -(r + 0.002)), np.full(3, r + 0.002), emod=5e8)
+    b = make_spheres([[0.0, 0.0, 0.0]], [r], fixed=np.ones((1, 6), bool), dtype=dtype)
+    walls = box_walls(np.full(3, -(r + 0.002)), np.full(3, r + 0.002), emod=5e8, dtype=dtype)
     sc = Scene((), (-0.05,) * 3, (0.05,) * 3, skin=1e-3,
                timestep=TimestepPolicy("fixed"), servo=True)
-    c = make_control(walls, target=target, active=True, v_lim=v_lim)
+    c = make_control(walls, target=target, active=True, v_lim=v_lim, dtype=dtype)
     return sc, make_system(sc, b, walls, (), dt=2e-6, control=c)
+
+
+def test_servo_in_float32():
+    """The same servo in float32 reaches the target pressure to 1e-3: a wall coordinate of
+    0.012 m has an ulp of ~1e-9 m against a ~7e-6 m overlap, so P is resolved to ~2e-4."""
+    sc, s = _one_ball_in_box(2e5, dtype=jnp.float32)
+    sim = Simulation(sc, s)
+    sim.run(7500)
+    st = sim.system
+    assert st.walls.point.dtype == jnp.float32 and st.control.gain.dtype == jnp.float32
+    assert float(servo_error(st)) < 1e-3
 
 
 def test_servo_closes_at_v_lim_then_holds_the_target_pressure():
