@@ -1,0 +1,68 @@
+"""Seed-to-seed scatter of the AG material.
+
+    python benchmarks/genesis_seeds.py [--seeds 10000 1 2 3]
+
+Runs configs/materials/ag.toml for several seeds, one after the other (they share the
+compiled step; a vmapped batch would stop if one seed expels a grain while calming and the
+others do not), and reports, per seed, the porosity, the contact count and the
+ratio of the measurement-sphere mean stress to the wall mean stress, with their spread. This
+says how far the single-seed numbers of genesis.md can be trusted.
+Writes benchmarks/results/genesis_seeds.md.
+"""
+import argparse
+import os
+import sys
+import time
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import numpy as np  # noqa: E402
+
+from jaxdem.procedures.genesis import (Genesis, Member, load_material_config, material_report,  # noqa: E402
+                                       member_system)
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+CFG = os.path.join(HERE, "..", "configs", "materials", "ag.toml")
+OUT = os.path.join(HERE, "results", "genesis_seeds.md")
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--seeds", type=int, nargs="+", default=[10000, 1, 2, 3, 4, 5])
+    args = ap.parse_args()
+    cfg = load_material_config(CFG)
+    p = cfg.packing
+    members = [Member(seed, p.fric_ca, p.pressure) for seed in args.seeds]
+    t0 = time.perf_counter()
+    rows = []
+    for m in members:
+        gen = Genesis(cfg, [m], progress=False)
+        gen.run()
+        rows.append(dict(material_report(gen.scene, member_system(gen.sim.systems, 0), gen.regions),
+                         deleted=int(gen.deleted.sum())))
+        print(m.seed, rows[-1]["porosity"], flush=True)
+    wall_s = time.perf_counter() - t0
+    ratio = np.array([r["measured_mean_stress_Pa"] / r["wall_mean_stress_Pa"] for r in rows])
+    por = np.array([r["porosity"] for r in rows])
+    con = np.array([r["contacts_grain-grain"] for r in rows])
+    lines = ["# AG genesis: scatter over seeds", "",
+             f"`python benchmarks/genesis_seeds.py --seeds {' '.join(map(str, args.seeds))}`: "
+             f"{len(members)} specimens, {wall_s:.0f} s in all on this 2-core CPU including "
+             "compilation.", "",
+             "| seed | grains | porosity | dry hill contacts | measured / wall mean stress | steps |",
+             "|---:|---:|---:|---:|---:|---:|"]
+    for m, r, q in zip(members, rows, ratio):
+        lines.append(f"| {m.seed} | {r['n_grains']} | {r['porosity']:.4f} | {r['contacts_grain-grain']} | "
+                     f"{q:.3f} | {r['steps']} |")
+    lines += [f"| mean ± s.d. | | {por.mean():.4f} ± {por.std(ddof=1):.4f} | {con.mean():.0f} ± "
+              f"{con.std(ddof=1):.0f} | {ratio.mean():.3f} ± {ratio.std(ddof=1):.3f} | |",
+              "", "memo: porosity 0.379, 1362 contacts, measured = wall mean stress (Fig. 37)."]
+    with open(OUT, "w") as fh:
+        fh.write("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
