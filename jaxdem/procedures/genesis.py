@@ -794,8 +794,8 @@ def write_figures(gen: Genesis, out_dir):
     ax.plot(step, rec["measured_pressure"][:, 0] / 1e6, color="black", label="measurement spheres")
     for entry in gen.phase_log:
         ax.axvline(entry["start"], color="0.8", lw=0.8)
-        ax.text(entry["start"], ax.get_ylim()[1] * 0.02, entry["phase"], rotation=90, fontsize=7,
-                color="0.4", va="bottom")
+        ax.text(entry["start"], 0.02, entry["phase"], rotation=90, fontsize=7, color="0.4",
+                va="bottom", transform=ax.get_xaxis_transform())
     pm = gen.members[0].pressure / 1e6
     ax.axhline(pm, color="0.5", ls="--", lw=0.8, label="P_m")
     # the calm phase starts from cloud overlaps far above P_m: keep P_m's scale readable
