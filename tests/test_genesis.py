@@ -17,9 +17,9 @@ from jaxdem import validation as V
 from jaxdem.bodies import box_walls, make_spheres
 from jaxdem.bodies.vessel import servo_state, vessel_lengths, wall_stress
 from jaxdem.dynamics.control import make_control, servo_error
-from jaxdem.dynamics.step import average_ratio, make_step
+from jaxdem.dynamics.step import make_step
 from jaxdem.procedures import genesis as G
-from jaxdem.scene import PairInteraction, Scene, TimestepPolicy, hill_params, make_system
+from jaxdem.scene import Scene, TimestepPolicy, make_system
 from jaxdem.simulate import Simulation
 
 GRID_TOML = os.path.join(os.path.dirname(__file__), "..", "configs", "grids", "ss20_pb.toml")

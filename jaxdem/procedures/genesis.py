@@ -33,8 +33,7 @@ import numpy as np
 
 from jaxdem import validation as V
 from jaxdem.bodies import GRAIN, GRID, box_walls, cylinder_vessel, make_spheres
-from jaxdem.bodies.vessel import (servo_state, stress_invariants, vessel_bounds, vessel_lengths,
-                                  wall_stress)
+from jaxdem.bodies.vessel import stress_invariants, vessel_bounds, vessel_lengths, wall_stress
 from jaxdem.dynamics.control import make_control, servo_error
 from jaxdem.dynamics.forces import contact_forces, pair_geometry
 from jaxdem.dynamics.step import average_ratio
