@@ -54,9 +54,8 @@ def pair_geometry(plist: PairList, b):
     return g, ic, jc, valid
 
 
-def _pair_contacts(inter, params, plist: PairList, b, dt, near_gap, estimate=True):
-    n = b.n
-    i, j = plist.idx[0], plist.idx[1]
+def _pair_law(inter, params, plist: PairList, b, dt, near_gap, estimate=True):
+    """Geometry and the law's result for every slot of a pair list: (g, ic, jc, valid, res)."""
     g, ic, jc, valid = pair_geometry(plist, b)
     if inter.law == "hill":
         res = hill_contact(g, plist.history, b.radius[ic], b.radius[jc], b.young[ic], b.young[jc],
@@ -66,6 +65,13 @@ def _pair_contacts(inter, params, plist: PairList, b, dt, near_gap, estimate=Tru
     else:
         res = linear_contact(g, plist.history, b.radius[ic], b.radius[jc], params, dt,
                              near_gap=near_gap)
+    return g, ic, jc, valid, res
+
+
+def _pair_contacts(inter, params, plist: PairList, b, dt, near_gap, estimate=True):
+    n = b.n
+    i, j = plist.idx[0], plist.idx[1]
+    g, ic, jc, valid, res = _pair_law(inter, params, plist, b, dt, near_gap, estimate)
     f2 = res.force
     k_t = res.stiffness_n + res.stiffness_s
     k_r1 = res.stiffness_s * jnp.sum(g.arm1**2, -1)
@@ -88,13 +94,20 @@ def _scatter(n, i, j, valid, f2, m2, arm1, arm2, k_t, k_r1, k_r2):
     return tot[:, 0:3], tot[:, 3:6], tot[:, 6:8], tot[:, 8]
 
 
-def _bond_contacts(inter, params, blist, b, dt):
+def _bond_law(inter, params, blist, b, dt):
+    """Geometry, stiffness and the incremental update of every bond:
+    (g, ic, jc, valid, k, f2, m2, state, strain)."""
     g, ic, jc, valid = pair_geometry(blist, b)
     if inter.law == "pbond":
         k = parallel_bond_stiffness(params, b.radius[ic], b.radius[jc])
     else:
         k = beam_stiffness(params)
     f2, m2, state, strain = bond_update(g, b.omega[ic], b.omega[jc], blist.state, k, dt)
+    return g, ic, jc, valid, k, f2, m2, state, strain
+
+
+def _bond_contacts(inter, params, blist, b, dt):
+    g, _, _, valid, k, f2, m2, state, strain = _bond_law(inter, params, blist, b, dt)
     if inter.breakable:
         with jax.named_scope("bond_strength"):
             state = state.replace(broken=parallel_bond_breaks(state, params))
@@ -253,20 +266,13 @@ def contact_forces(scene, system):
     dt = jnp.zeros((), b.position.dtype)
     out = []
     for inter, params, plist in zip(scene.interactions, system.params, system.pairs):
-        g, ic, jc, valid = pair_geometry(plist, b)
-        _, _, res = _pair_contacts(inter, params, plist, b, dt, scene.skin,
-                                   scene.timestep.mode == "auto")
+        g, ic, jc, valid, res = _pair_law(inter, params, plist, b, dt, scene.skin,
+                                          scene.timestep.mode == "auto")
         out.append(ContactForces(ic, jc, valid & res.active, res.force, g.point,
                                  jnp.maximum(-g.gap, 0.0)))
     for inter, params, blist in zip(scene.bonds, system.bond_params, system.bonds):
-        # the same calls as _bond_contacts; no strength check: at dt = 0 the state is the
-        # stored one, already checked when it was made
-        g, ic, jc, _ = pair_geometry(blist, b)
-        if inter.law == "pbond":
-            k = parallel_bond_stiffness(params, b.radius[ic], b.radius[jc])
-        else:
-            k = beam_stiffness(params)
-        f2, _, _, _ = bond_update(g, b.omega[ic], b.omega[jc], blist.state, k, dt)
+        # no strength check: at dt = 0 the state is the stored one, checked when it was made
+        g, ic, jc, _, _, f2, _, _, _ = _bond_law(inter, params, blist, b, dt)
         out.append(ContactForces(ic, jc, g.valid & ~blist.state.broken, f2, g.point,
                                  jnp.maximum(-g.gap, 0.0)))
     return out
