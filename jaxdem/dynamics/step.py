@@ -63,16 +63,6 @@ def restart(scene, system, fresh):
     return system.replace(dt=dt, dt_prev=dt)
 
 
-def initialize(scene, system):
-    """Evaluate contacts at the initial positions and open the ledger."""
-    return restart(scene, system, True)
-
-
-def refresh(scene, system):
-    """Re-evaluate contacts after the caller changed the state (see `restart`)."""
-    return restart(scene, system, False)
-
-
 def velocity_kick(scene, system):
     """The span of the velocity update: dt for a fixed step, (dt_prev + dt)/2 for a varying
     one (staggered leapfrog, second order)."""
