@@ -17,6 +17,7 @@ import numpy as np
 
 from jaxdem import validation as V
 from jaxdem.bodies import box_walls, make_spheres
+from jaxdem.bodies.vessel import servo_state, vessel_volume
 from jaxdem.procedures.packing import box_for_porosity, random_sequential
 from jaxdem.scene import PairInteraction, Scene, TimestepPolicy, hill_params, make_system
 from jaxdem.simulate import Simulation
@@ -64,16 +65,11 @@ class CompressConfig:
         return V.dataclass_from_dict(cls, d, "compress")
 
 
-def _box_state(point, force, normal, solid_volume, xp):
-    """(pressure Pa, box porosity) of the six-wall box: mean normal wall force over the
-    *current* face areas (the walls themselves are 1.2x oversize) and the box volume.
-    xp is numpy or jax.numpy, so the recorder and the host report share one definition."""
-    ext = point[1::2] - point[0::2]
-    length = xp.abs(xp.stack([ext[0, 0], ext[1, 1], ext[2, 2]]))
-    fn = -xp.sum(force * normal, -1)
-    faces = xp.stack([length[1] * length[2], length[2] * length[0], length[0] * length[1]])
-    areas = xp.repeat(faces, 2)
-    return xp.mean(fn / areas), 1.0 - solid_volume / xp.prod(length)
+def _box_state(walls, solid_volume):
+    """(pressure Pa, box porosity) of the six-wall box: the mean of the wall-pair pressures
+    over the *current* face areas (the walls themselves are 1.2x oversize, bodies/vessel.py)
+    and the box volume. Used by the recorder and the host report alike."""
+    return jnp.mean(servo_state(walls)[0]), 1.0 - solid_volume / vessel_volume(walls)
 
 
 def _solid_volume(bodies):
@@ -81,8 +77,7 @@ def _solid_volume(bodies):
 
 
 def _record(s):
-    p, n = _box_state(s.walls.point, s.walls.plane_force, s.walls.normal,
-                      _solid_volume(s.bodies), jnp)
+    p, n = _box_state(s.walls, _solid_volume(s.bodies))
     return dict(time=s.time, pressure=p, porosity=n, kinetic=s.energy.kinetic)
 
 
@@ -144,8 +139,7 @@ def run(cfg: CompressConfig, out_dir=None, progress=True):
 
 def measure(s):
     """(pressure Pa, box porosity) of a single system, on the host."""
-    p, n = _box_state(np.asarray(s.walls.point), np.asarray(s.walls.plane_force),
-                      np.asarray(s.walls.normal), float(_solid_volume(s.bodies)), np)
+    p, n = _box_state(s.walls, _solid_volume(s.bodies))
     return float(p), float(n)
 
 
