@@ -20,7 +20,8 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np  # noqa: E402
 
 from jaxdem.bodies.vessel import vessel_bounds, wall_stress, stress_invariants  # noqa: E402
-from jaxdem.dynamics.forces import _plane_geometry, _wall_contacts, contact_forces  # noqa: E402
+from jaxdem.dynamics.forces import contact_forces  # noqa: E402
+from jaxdem.measure import wall_contact_dyadic  # noqa: E402
 from jaxdem.procedures.genesis import load_material  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -47,10 +48,7 @@ def profile(path):
         L = x[np.asarray(c.j)[v]] - x[np.asarray(c.i)[v]]
         k = np.clip(np.searchsorted(EDGES, dist(pt), side="right") - 1, 0, len(EDGES) - 2)
         np.add.at(sums, k, -np.einsum("pa,pb->pab", f, L))
-    geom, _, _ = _plane_geometry(s.bodies, s.walls)
-    res = _wall_contacts(geom, s.plane_history, s.bodies, s.walls.plane_emod, s.walls.plane_krat,
-                         s.walls.plane_fric, jax.numpy.zeros(()), scene.skin)
-    sums[0] += np.einsum("nwa,nwb->ab", np.asarray(res.force), np.asarray(geom.arm2))
+    sums[0] += np.asarray(wall_contact_dyadic(scene, s))
     vols = np.array([layer_volume(lo, hi, EDGES[k], EDGES[k + 1]) for k in range(len(EDGES) - 1)])
     sigma_m = np.trace(sums, axis1=1, axis2=2) / 3.0 / vols
     whole = np.trace(sums.sum(0)) / 3.0 / vols.sum()

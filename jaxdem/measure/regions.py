@@ -168,20 +168,13 @@ def average(m: RegionMeasure) -> RegionMeasure:
                          jnp.mean(m.n_bodies, -1))
 
 
-def vessel_average_stress(scene, system):
-    """(3,3) Love-formula average stress over the whole vessel volume, tension positive:
-    sigma = (1/V) [ -sum_contacts F (x) L + sum_wall contacts f (x) (x_c - x_b) ]
-    with f the wall force on the ball. In static equilibrium this equals the wall-based
-    stress exactly, so it checks the contact bookkeeping behind the measurement spheres;
-    the spheres themselves sample only the interior."""
-    from jaxdem.bodies.vessel import vessel_volume
+def wall_contact_dyadic(scene, system):
+    """(3,3) sum over ball-wall contacts of f (x) (x_c - x_b), f the wall force on the ball
+    (the wall part of the Love formula; stress x volume, tension positive)."""
     from jaxdem.dynamics.forces import _cylinder_geometry, _plane_geometry, _wall_contacts
     b, w = system.bodies, system.walls
-    x = b.position
-    i, j, active, force, point, overlap = _all_contacts(scene, system)
-    wgt = active.astype(x.dtype)
-    total = -jnp.einsum("p,pa,pb->ab", wgt, force, x[j] - x[i])
-    dt = jnp.zeros((), x.dtype)
+    dt = jnp.zeros((), b.position.dtype)
+    total = jnp.zeros((3, 3), b.position.dtype)
     if w.n_planes:
         geom, _, _ = _plane_geometry(b, w)
         res = _wall_contacts(geom, system.plane_history, b, w.plane_emod, w.plane_krat,
@@ -192,4 +185,17 @@ def vessel_average_stress(scene, system):
         res = _wall_contacts(geom, system.cyl_history, b, w.cyl_emod, w.cyl_krat, w.cyl_fric,
                              dt, scene.skin)
         total = total + jnp.einsum("nwa,nwb->ab", res.force, geom.arm2)
-    return total / vessel_volume(w)
+    return total
+
+
+def vessel_average_stress(scene, system):
+    """(3,3) Love-formula average stress over the whole vessel volume, tension positive:
+    sigma = (1/V) [ -sum_contacts F (x) L + sum_wall contacts f (x) (x_c - x_b) ]
+    with f the wall force on the ball. In static equilibrium this equals the wall-based
+    stress exactly, so it checks the contact bookkeeping behind the measurement spheres;
+    the spheres themselves sample only the interior."""
+    from jaxdem.bodies.vessel import vessel_volume
+    x = system.bodies.position
+    i, j, active, force, point, overlap = _all_contacts(scene, system)
+    total = -jnp.einsum("p,pa,pb->ab", active.astype(x.dtype), force, x[j] - x[i])
+    return (total + wall_contact_dyadic(scene, system)) / vessel_volume(system.walls)
