@@ -98,7 +98,8 @@ def _compiled(scene, record_fn, chunk, batched=True):
 
 
 @lru_cache(maxsize=None)
-def _criterion(fn):
+def batched_criterion(fn):
+    """fn(System) -> bool, compiled once per function for a batch of systems."""
     return jax.jit(jax.vmap(fn))
 
 
@@ -257,7 +258,7 @@ class Simulation:
     def run_until(self, criterion, max_steps, every=500, name="criterion", progress=False):
         """Run chunks of `every` steps until the pure, scalar-valued `criterion(System)` holds
         for every member. Returns the steps taken; raises ConvergenceError after max_steps."""
-        check = _criterion(criterion)
+        check = batched_criterion(criterion)
         done = 0
         while not bool(np.all(np.asarray(check(self.systems)))):
             if done >= max_steps:

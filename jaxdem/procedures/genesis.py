@@ -43,7 +43,7 @@ from jaxdem.procedures.grading import Grading
 from jaxdem.procedures.packing import VesselShape, check_inside, grain_cloud, grid_exclusion_volume
 from jaxdem.scene import (BondInteraction, PairInteraction, Scene, TimestepPolicy, hill_params,
                           linear_params, make_system)
-from jaxdem.simulate import ConvergenceError, Simulation
+from jaxdem.simulate import ConvergenceError, Simulation, batched_criterion
 
 PHASES = ("calm", "relax", "confine", "embed", "finalize")
 # list headroom: the packing densifies from the cloud to the final state, and every growth of
@@ -449,16 +449,19 @@ def leave_phase(sim, phase):
         sim.apply(lambda s: _servo(s, False))
 
 
+def current_shape(walls) -> VesselShape:
+    """Host: the vessel's present specimen space as a VesselShape."""
+    from jaxdem.bodies.vessel import BOX, vessel_kind
+    lo, hi = vessel_bounds(walls)
+    if vessel_kind(walls) == BOX:
+        return VesselShape.box(lo, hi)
+    return VesselShape.cylinder(0.5 * (lo + hi), 0.5 * (hi[0] - lo[0]), hi[2] - lo[2])
+
+
 def escaped_grains(system):
     """Host: (N,) bool, grains whose centre lies outside the current vessel."""
-    from jaxdem.bodies.vessel import CYLINDER, vessel_kind
-    x = np.asarray(system.bodies.position)
-    lo, hi = vessel_bounds(system.walls)
-    out = np.any((x < lo) | (x > hi), axis=1)
-    if vessel_kind(system.walls) == CYLINDER:
-        c = 0.5 * (lo + hi)
-        out |= np.hypot(x[:, 0] - c[0], x[:, 1] - c[1]) > 0.5 * (hi[0] - lo[0])
-    return out & (np.asarray(system.bodies.group) == GRAIN)
+    inside = current_shape(system.walls).contains(np.asarray(system.bodies.position), 0.0)
+    return ~inside & (np.asarray(system.bodies.group) == GRAIN)
 
 
 def remove_bodies(system, keep):
@@ -545,12 +548,14 @@ class Genesis:
 
     def __init__(self, cfg: MaterialConfig, members=None, progress=True, checkpoint=None,
                  checkpoint_every=None, state=None):
+        """state: an HDF5 checkpoint path whose System replaces the freshly built one."""
         self.cfg = cfg
         self.members = [default_member(cfg)] if members is None else list(members)
         self.progress, self.checkpoint, self.checkpoint_every = progress, checkpoint, checkpoint_every
         self.scene, systems, self.info, self.grid = build(cfg, self.members)
-        if state is not None:
-            systems = state
+        if state is not None:          # a checkpoint (HDF5 path): its arrays, this structure
+            from jaxdem.io.hdf5 import load_tree
+            systems = load_tree(state, systems, "system")
         lo, hi = cfg.vessel.shape().bounds()
         self.regions = vessel_regions(lo, hi, dtype=_dtype(cfg))
         self.sim = _simulation(self.scene, systems, cfg)
@@ -561,6 +566,11 @@ class Genesis:
         self.deleted = np.zeros(len(self.members), int)
         self._rebuilds0 = 0
         self.t0 = time.time()
+
+    @property
+    def _step(self):
+        """The most advanced member's step count (host)."""
+        return int(np.asarray(self.sim.systems.step).max())
 
     @property
     def phases(self):
@@ -605,12 +615,10 @@ class Genesis:
 
     @classmethod
     def resume(cls, path, cfg: MaterialConfig, **kw):
-        from jaxdem.io.hdf5 import load_attrs, load_tree
+        from jaxdem.io.hdf5 import load_attrs
         attrs = load_attrs(path, "system")
         members = [Member(**m) for m in json.loads(attrs["members"])]
-        scene, template, _, _ = build(cfg, members)
-        state = load_tree(path, template, "system")
-        g = cls(cfg, members, state=state, **kw)
+        g = cls(cfg, members, state=path, **kw)
         g.phase, g.entered = int(attrs["phase"]), bool(attrs["entered"])
         g.phase_start = int(attrs["phase_start"])
         g.phase_log = json.loads(attrs["phase_log"])
@@ -645,17 +653,17 @@ class Genesis:
     def run(self, fail_path=None):
         cfg, p = self.cfg, self.cfg.packing
         names = self.phases
-        last_ckpt = int(np.asarray(self.sim.systems.step).max())
+        last_ckpt = self._step
         while self.phase < len(names):
             name = names[self.phase]
             if not self.entered:
                 enter_phase(self.sim, cfg, name, self.members)
                 self.entered = True
-                self.phase_start = int(np.asarray(self.sim.systems.step).max())
+                self.phase_start = self._step
             crit = _criterion_for(cfg, name)
-            check = _vcrit(crit)
+            check = batched_criterion(crit)
             while True:
-                taken = int(np.asarray(self.sim.systems.step).max()) - self.phase_start
+                taken = self._step - self.phase_start
                 # every phase cycles at least one chunk (PFC's solve cycles before testing)
                 ok = taken > 0 and bool(np.all(np.asarray(check(self.sim.systems))))
                 row = self._record()
@@ -674,13 +682,13 @@ class Genesis:
                                        f"{row['aratio'].max():.3g}, overlap ratio "
                                        f"{row['overlap_ratio'].max():.3g})", path)
                 self.sim.run(min(p.check_every, p.n_lim - taken))
-                step = int(np.asarray(self.sim.systems.step).max())
+                step = self._step
                 if self.checkpoint and self.checkpoint_every and step - last_ckpt >= self.checkpoint_every:
                     self.save(self.checkpoint)
                     last_ckpt = step
             leave_phase(self.sim, name)
             self.phase_log.append(dict(phase=name, start=self.phase_start,
-                                       end=int(np.asarray(self.sim.systems.step).max()),
+                                       end=self._step,
                                        wall_s=time.time() - self.t0,
                                        rebuilds=self.sim.rebuilds - self._rebuilds0))
             self._rebuilds0 = self.sim.rebuilds
@@ -700,11 +708,6 @@ def _simulation(scene, systems, cfg):
     state = systems if batched else member_system(systems, 0)
     return Simulation(scene, state, batched=batched, chunk=cfg.packing.check_every,
                       capacity_multiplier=CAPACITY, pair_multiplier=PAIR_CAPACITY)
-
-
-@lru_cache(maxsize=None)
-def _vcrit(fn):
-    return jax.jit(jax.vmap(fn))
 
 
 def member_system(systems, k):
@@ -819,7 +822,7 @@ def write_figures(gen: Genesis, out_dir):
     grp = np.asarray(s.bodies.group)
     gr = grp == GRAIN
     fig, axes = plt.subplots(1, 2, figsize=(8, 6))
-    lo, hi = (np.asarray(v) for v in _bounds_now(s))
+    lo, hi = vessel_bounds(s.walls)
     mid = 0.5 * (lo + hi)
     for ax, (a, b, cut, lab) in zip(axes, ((0, 2, 1, "x-z"), (1, 2, 0, "y-z"))):
         # a section through the vessel centre: each ball cut by the plane shows its circle
@@ -851,7 +854,3 @@ def write_figures(gen: Genesis, out_dir):
     plt.close(fig)
     paths.append(p)
     return paths
-
-
-def _bounds_now(system):
-    return vessel_bounds(system.walls)
