@@ -1,5 +1,6 @@
 """Command line: `jaxdem compress [CONFIG] [--out DIR]`, `jaxdem grid-test CONFIG --test srt|asm|mat --out DIR`,
-`jaxdem genesis CONFIG --out DIR [--resume] [--checkpoint-every N]`."""
+`jaxdem genesis CONFIG --out DIR [--resume] [--checkpoint-every N]`,
+`jaxdem triaxial CONFIG --out DIR [--material H5] [--resume]`, `jaxdem study CONFIG --out DIR [--fresh]`."""
 from __future__ import annotations
 
 import argparse
@@ -80,6 +81,62 @@ def cmd_genesis(args):
     return 0
 
 
+def _precision(name):
+    import jax
+    jax.config.update("jax_enable_x64", name == "float64")
+
+
+def cmd_triaxial(args):
+    import dataclasses
+    from jaxdem.procedures.genesis import load_material_config
+    from jaxdem.procedures.triaxial import TriaxialError, load_triaxial_config, run_triaxial
+    from jaxdem.simulate import ConvergenceError
+    cfg = load_triaxial_config(args.config)
+    if args.material:
+        cfg = dataclasses.replace(cfg, material=os.path.abspath(args.material), base_dir=".")
+    if cfg.material_path.endswith(".toml"):
+        _precision(load_material_config(cfg.material_path).precision)
+    else:
+        from jaxdem.io.hdf5 import load_attrs
+        raw = json.loads(load_attrs(cfg.material_path, "system")["config_json"])
+        _precision(raw.get("material", raw).get("precision", "float64"))
+    try:
+        summary, _ = run_triaxial(cfg, args.out, progress=True, resume=args.resume)
+    except (TriaxialError, ConvergenceError) as exc:
+        print(f"jaxdem: {exc}", file=sys.stderr)
+        return 3
+    r = summary["result"]
+    print()
+    for k, v in r.items():
+        if isinstance(v, (int, float)):
+            print(f"  {k:34s} {v:.6g}")
+    print(f"  wrote {os.path.join(args.out, 'results.h5')}, summary.json, "
+          f"{', '.join(summary['figures'])}")
+    return 0
+
+
+def cmd_study(args):
+    from jaxdem.procedures.genesis import load_material_config
+    from jaxdem.procedures.study import load_study_config, run_study, summary_table
+    from jaxdem.procedures.triaxial import TriaxialError, load_triaxial_config
+    from jaxdem.simulate import ConvergenceError
+    cfg = load_study_config(args.config)
+    first = load_triaxial_config(cfg.cases[0])
+    _precision(load_material_config(first.material_path).precision
+               if first.material_path.endswith(".toml") else "float64")
+    try:
+        summary = run_study(cfg, args.out, progress=True, fresh=args.fresh)
+    except (TriaxialError, ConvergenceError) as exc:
+        print(f"jaxdem: {exc}", file=sys.stderr)
+        return 3
+    print()
+    print(f"{summary['name']} study (compression positive)")
+    print(summary_table(summary))
+    print(f"\nwrote {os.path.join(args.out, 'results.h5')}, {os.path.join(args.out, 'summary.json')}, "
+          f"{', '.join(summary['figures'])} (each case's own files in {args.out}/<case>/)")
+    return 0
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(prog="jaxdem", description=__doc__)
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -102,6 +159,17 @@ def main(argv=None):
     m.add_argument("--checkpoint-every", type=int, default=None, help="steps between checkpoints")
     m.add_argument("--n-lim", type=int, default=None, help="override packing.n_lim (steps per phase)")
     m.set_defaults(fn=cmd_genesis)
+    t = sub.add_parser("triaxial", help="triaxial test (genesis first, or a saved material)")
+    t.add_argument("config", help="triaxial TOML, e.g. configs/triaxial/ag_dry.toml")
+    t.add_argument("--out", default="runs/triaxial", help="output folder")
+    t.add_argument("--material", default=None, help="a saved material.h5 instead of the config's")
+    t.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.h5 if present")
+    t.set_defaults(fn=cmd_triaxial)
+    st = sub.add_parser("study", help="several triaxial cases, a summary table and gain factors")
+    st.add_argument("config", help="study TOML, e.g. configs/studies/ag.toml")
+    st.add_argument("--out", default="runs/study", help="output folder")
+    st.add_argument("--fresh", action="store_true", help="start over (default: resume)")
+    st.set_defaults(fn=cmd_study)
     args = p.parse_args(argv)
     from jaxdem.validation import ConfigError
     try:

@@ -45,6 +45,13 @@ def vessel_lengths(walls):
     return jnp.stack([d, d, _separation(walls, 0, 1)], -1)
 
 
+def direction_lengths(walls):
+    """(D,) the specimen length along each servo direction: (Lx, Ly, Lz) for the box,
+    (D, H) for the cylinder."""
+    L = vessel_lengths(walls)
+    return L if vessel_kind(walls) == BOX else L[..., 1:]
+
+
 def vessel_volume(walls):
     L = vessel_lengths(walls)
     if vessel_kind(walls) == BOX:

@@ -5,6 +5,14 @@ Servo, per direction d (a wall pair, or the cylinder wall):
     G_d = alpha A_d / (sum_k_n,d dt)      recomputed every `gain_every` steps
     v_d = clip(G_d (P_d - P_target,d), -v_lim, v_lim);  v_d = -v_lim while sum_k_n,d = 0
 and each wall of the direction moves outward at v_d (P above target opens the vessel).
+A direction under strain control (the triaxial platens) instead moves its wall pair toward
+the target engineering strain eps_t (tension +) of its reference length L0, at most at the
+loading speed 1/2 rate L0 per wall [physics.md §7, SRC ct.fis `ctLoadingPhase`]:
+    v_d = clip((L0 (1 + eps_t) - L) / (2 dt), -1/2 rate L0, +1/2 rate L0)
+so a stage lands on its target strain (no overshoot). A schedule of targets (the stages of a
+triaxial test) advances on the device: once every strain-controlled direction is within
+strain_tol of its target, the next target applies from the next step, so each member of a
+batch runs its own stages without waiting for the host; after the last one the platens hold.
 Calming zeroes every free velocity every `calm_every` steps (0: off).
 All numbers are traced, so the target pressure, v_lim and the on/off switches can differ
 between members of a vmapped batch and change without recompiling.
@@ -16,14 +24,20 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxdem import validation as V
-from jaxdem.bodies.vessel import BOX, n_directions, servo_state, vessel_kind
+from jaxdem.bodies.vessel import BOX, direction_lengths, n_directions, servo_state, vessel_kind
 from jaxdem.tree import pytree
 
 
 @pytree
 class Control:
     """target (D,) Pa; active (D,) bool; gain (D,) m/(s Pa), 0 = to be computed;
-    v_lim () m/s; alpha () gain factor; gain_every, calm_every () int32 steps."""
+    v_lim () m/s; alpha () gain factor; gain_every, calm_every () int32 steps;
+    strain_on (D,) bool strain-controlled directions (they override the servo);
+    strain_target (D,) engineering strain, tension +; length0 (D,) m reference lengths;
+    rate () 1/s loading strain rate; schedule (S,) the successive targets of the
+    strain-controlled directions; stage () int32 index of the present one; step_stage ()
+    the stage the last step ran in (what a record of that step belongs to); strain_tol ()
+    landing tolerance (strain)."""
     target: jax.Array
     active: jax.Array
     gain: jax.Array
@@ -31,6 +45,14 @@ class Control:
     alpha: jax.Array
     gain_every: jax.Array
     calm_every: jax.Array
+    strain_on: jax.Array
+    strain_target: jax.Array
+    length0: jax.Array
+    rate: jax.Array
+    schedule: jax.Array
+    stage: jax.Array
+    step_stage: jax.Array
+    strain_tol: jax.Array
 
 
 def make_control(walls, target=0.0, active=False, v_lim=1.0, alpha=0.5, gain_every=25,
@@ -46,7 +68,10 @@ def make_control(walls, target=0.0, active=False, v_lim=1.0, alpha=0.5, gain_eve
     V.check_int("calm_every", calm_every, lo=0)
     a = lambda v: jnp.asarray(v, dtype)
     return Control(a(tgt), jnp.asarray(act), jnp.zeros((d,), dtype), a(v_lim), a(alpha),
-                   jnp.asarray(gain_every, jnp.int32), jnp.asarray(calm_every, jnp.int32))
+                   jnp.asarray(gain_every, jnp.int32), jnp.asarray(calm_every, jnp.int32),
+                   jnp.zeros((d,), bool), jnp.zeros((d,), dtype),
+                   direction_lengths(walls).astype(dtype), a(0.0), jnp.zeros((1,), dtype),
+                   jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32), a(0.0))
 
 
 def servo_update(control: Control, walls, dt, step):
@@ -59,14 +84,28 @@ def servo_update(control: Control, walls, dt, step):
     v = jnp.where(touching & (gain > 0),
                   jnp.clip(gain * (p - control.target), -control.v_lim, control.v_lim),
                   -control.v_lim)
+    L0 = control.length0
+    lengths = direction_lengths(walls)
+    # the stage the step just ran in; on landing, the next target of the schedule
+    landed = jnp.all(jnp.where(control.strain_on, jnp.abs(lengths / L0 - 1.0 - control.strain_target)
+                               <= control.strain_tol, True)) & jnp.any(control.strain_on)
+    last = control.schedule.shape[0] - 1
+    advance = landed & (control.stage < last)
+    stage = jnp.where(advance, control.stage + 1, control.stage)
+    target = jnp.where(control.strain_on & advance, control.schedule[stage], control.strain_target)
+    control = control.replace(step_stage=control.stage, stage=stage, strain_target=target)
+    v_load = 0.5 * control.rate * L0
+    v_strain = jnp.clip((L0 * (1.0 + target) - lengths) / (2.0 * dt), -v_load, v_load)
+    v = jnp.where(control.strain_on, v_strain, v)
+    moving = control.active | control.strain_on
     if vessel_kind(walls) == BOX:
         v_planes = jnp.repeat(v, 2)
-        on = jnp.repeat(control.active, 2)
+        on = jnp.repeat(moving, 2)
         vel = jnp.where(on[:, None], -v_planes[:, None] * walls.normal, walls.velocity)
         walls = walls.replace(velocity=vel)
     else:
-        vel = jnp.where(control.active[1], -v[1] * walls.normal, walls.velocity)
-        radial = jnp.where(control.active[0], v[0], walls.radial_velocity[0])
+        vel = jnp.where(moving[1], -v[1] * walls.normal, walls.velocity)
+        radial = jnp.where(moving[0], v[0], walls.radial_velocity[0])
         walls = walls.replace(velocity=vel, radial_velocity=walls.radial_velocity.at[0].set(radial))
     return control.replace(gain=gain), walls
 
@@ -90,6 +129,12 @@ def apply_controls(system):
     e = system.energy
     return system.replace(bodies=b, walls=walls, control=c,
                           energy=e.replace(damping=e.damping + removed))
+
+
+def control_strain(system):
+    """(D,) engineering strain of each direction from its reference length (tension +)."""
+    c = system.control
+    return direction_lengths(system.walls) / c.length0 - 1.0
 
 
 def servo_error(system):

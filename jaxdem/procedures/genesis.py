@@ -39,6 +39,7 @@ from jaxdem.dynamics.forces import contact_forces, pair_geometry
 from jaxdem.dynamics.step import average_ratio
 from jaxdem.grid import generate_grid_set, load_grid_config
 from jaxdem.measure import measure_regions, vessel_average_stress, vessel_regions
+from jaxdem.procedures.driver import PhaseDriver
 from jaxdem.procedures.grading import Grading
 from jaxdem.procedures.packing import VesselShape, check_inside, grain_cloud, grid_exclusion_volume
 from jaxdem.scene import (BondInteraction, PairInteraction, Scene, TimestepPolicy, hill_params,
@@ -121,7 +122,12 @@ class PackingConfig:
     PFC procedure constants [SRC ft.fis]: servo gain factor and refresh, calming interval,
     overlap ratio ending the calm phase, relax pressure ratio. check_every: steps between
     host checks. exclusion: 'drop' or 'resample' grains that intrude the grid region.
-    grid_density_scale [PROP]: grid-ball mass factor during packing (1 = real masses)."""
+    grid_density_scale [PROP]: grid-ball mass factor during packing (1 = real masses).
+    regions: the measurement spheres are sized from the 'nominal' vessel of the config
+    (physics.md §6.3: R_m = 48 mm for AG) or [PROP] from the 'current' specimen (the vessel
+    as the walls now stand, the final one for the material). The AG vessel contracts from
+    120 to ~105 mm, so nominal spheres reach to 5 mm of the walls; benchmarks/genesis_seeds.py
+    compares the two."""
     seed: int = 10000
     pressure: float = 1e6
     tol_pressure: float = 1e-2
@@ -138,6 +144,7 @@ class PackingConfig:
     check_every: int = 500
     exclusion: str = "drop"
     grid_density_scale: float = 1.0
+    regions: str = "nominal"
 
     def __post_init__(self):
         V.check_int("packing.seed", self.seed, lo=0)
@@ -156,6 +163,7 @@ class PackingConfig:
         V.check_int("packing.check_every", self.check_every, lo=1)
         V.check_choice("packing.exclusion", self.exclusion, ("drop", "resample"))
         V.check_range("packing.grid_density_scale", self.grid_density_scale, lo=1.0)
+        V.check_choice("packing.regions", self.regions, ("current", "nominal"))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -499,7 +507,7 @@ def _monitor(scene):
                     measured_pressure=-jnp.mean(sigma_m), servo_error=servo_error(s),
                     aratio=average_ratio(s), porosity=jnp.mean(m.porosity),
                     overlap_ratio=max_overlap_ratio(s), grid_strain=s.bond_strain, dt=s.dt)
-    return jax.jit(jax.vmap(one, in_axes=(0, None)))
+    return jax.jit(jax.vmap(one))
 
 
 @partial(jax.jit, static_argnums=0)
@@ -541,7 +549,7 @@ def material_report(scene, system, regions):
 
 # -- running ------------------------------------------------------------------------------
 
-class Genesis:
+class Genesis(PhaseDriver):
     """Host driver of one genesis (a batch of members). `run()` goes through the phases;
     `checkpoint` (an HDF5 path) is written every `checkpoint_every` steps and at each phase
     change; `Genesis.resume(path, cfg)` continues a checkpointed run."""
@@ -556,8 +564,6 @@ class Genesis:
         if state is not None:          # a checkpoint (HDF5 path): its arrays, this structure
             from jaxdem.io.hdf5 import load_tree
             systems = load_tree(state, systems, "system")
-        lo, hi = cfg.vessel.shape().bounds()
-        self.regions = vessel_regions(lo, hi, dtype=_dtype(cfg))
         self.sim = _simulation(self.scene, systems, cfg)
         self.monitor = _monitor(self.scene)
         self.history = []
@@ -568,24 +574,29 @@ class Genesis:
         self.t0 = time.time()
 
     @property
-    def _step(self):
-        """The most advanced member's step count (host)."""
-        return int(np.asarray(self.sim.systems.step).max())
-
-    @property
     def phases(self):
         return tuple(p for p in PHASES if p != "embed" or self.grid is not None)
 
+    def member_regions(self, k=0):
+        """The measurement spheres of member k (packing.regions): from its vessel as the
+        walls now stand, or from the nominal vessel."""
+        if self.cfg.packing.regions == "nominal":
+            lo, hi = self.cfg.vessel.shape().bounds()
+        else:
+            lo, hi = vessel_bounds(member_system(self.sim.systems, k).walls)
+        return vessel_regions(lo, hi, dtype=_dtype(self.cfg))
+
+    @property
+    def regions(self):
+        return self.member_regions(0)
+
     def _record(self):
-        row = jax.tree_util.tree_map(np.asarray, self.monitor(self.sim.systems, self.regions))
+        regions = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *[
+            self.member_regions(k) for k in range(len(self.members))])
+        row = jax.tree_util.tree_map(np.asarray, self.monitor(self.sim.systems, regions))
         row["phase"] = np.full(row["step"].shape, self.phase, np.int32)
         self.history.append(row)
         return row
-
-    def records(self):
-        if not self.history:
-            return {}
-        return {k: np.stack([h[k] for h in self.history]) for k in self.history[0]}
 
     def _say(self, row, name, force=False):
         if not self.progress:
@@ -604,11 +615,9 @@ class Genesis:
 
     def save(self, path):
         from jaxdem.io.hdf5 import save_records
-        attrs = dict(kind="genesis-checkpoint", phase=self.phase, entered=self.entered,
-                     phase_start=self.phase_start, config_toml=self.cfg.source,
+        attrs = dict(kind="genesis-checkpoint", config_toml=self.cfg.source,
                      config_json=self.cfg.raw_json, deleted=[int(v) for v in self.deleted],
-                     members=[dataclasses.asdict(m) for m in self.members],
-                     phase_log=self.phase_log)
+                     members=[dataclasses.asdict(m) for m in self.members], **self._position())
         self.sim.save(path, attrs=attrs)
         if self.history:
             save_records(path, self.records())
@@ -619,16 +628,9 @@ class Genesis:
         attrs = load_attrs(path, "system")
         members = [Member(**m) for m in json.loads(attrs["members"])]
         g = cls(cfg, members, state=path, **kw)
-        g.phase, g.entered = int(attrs["phase"]), bool(attrs["entered"])
-        g.phase_start = int(attrs["phase_start"])
-        g.phase_log = json.loads(attrs["phase_log"])
+        g._restore_position(attrs)
         g.deleted = np.asarray(json.loads(attrs["deleted"]), int)
-        import h5py
-        with h5py.File(path, "r") as f:
-            if "history" in f:
-                rec = {k: f["history"][k][()] for k in f["history"]}
-                n = len(next(iter(rec.values())))
-                g.history = [{k: v[i] for k, v in rec.items()} for i in range(n)]
+        g.history = g._load_history(path)
         return g
 
     def _delete_escaped(self):
@@ -650,55 +652,36 @@ class Genesis:
         self.sim.apply(lambda s: s)          # forces without the deleted grains
         self._rebuilds0 = 0
 
-    def run(self, fail_path=None):
-        cfg, p = self.cfg, self.cfg.packing
-        names = self.phases
-        last_ckpt = self._step
-        while self.phase < len(names):
-            name = names[self.phase]
-            if not self.entered:
-                enter_phase(self.sim, cfg, name, self.members)
-                self.entered = True
-                self.phase_start = self._step
-            crit = _criterion_for(cfg, name)
-            check = batched_criterion(crit)
-            while True:
-                taken = self._step - self.phase_start
-                # every phase cycles at least one chunk (PFC's solve cycles before testing)
-                ok = taken > 0 and bool(np.all(np.asarray(check(self.sim.systems))))
-                row = self._record()
-                self._say(row, name, force=ok)
-                if ok:
-                    break
-                if taken >= p.n_lim:
-                    text = CRITERION_TEXT[name].format(**dataclasses.asdict(p))
-                    path = fail_path
-                    if path:
-                        os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-                        self.save(path)
-                    raise GenesisError(f"genesis phase '{name}' did not converge within n_lim = "
-                                       f"{p.n_lim} steps: criterion '{text}' failed (servo error "
-                                       f"{row['servo_error'].max():.3g}, aratio "
-                                       f"{row['aratio'].max():.3g}, overlap ratio "
-                                       f"{row['overlap_ratio'].max():.3g})", path)
-                self.sim.run(min(p.check_every, p.n_lim - taken))
-                step = self._step
-                if self.checkpoint and self.checkpoint_every and step - last_ckpt >= self.checkpoint_every:
-                    self.save(self.checkpoint)
-                    last_ckpt = step
-            leave_phase(self.sim, name)
-            self.phase_log.append(dict(phase=name, start=self.phase_start,
-                                       end=self._step,
-                                       wall_s=time.time() - self.t0,
-                                       rebuilds=self.sim.rebuilds - self._rebuilds0))
-            self._rebuilds0 = self.sim.rebuilds
-            if name == "calm":
-                self._delete_escaped()
-            self.phase += 1
-            self.entered = False
-            if self.checkpoint:
-                self.save(self.checkpoint)
-        return self
+    # -- the phases (driver.PhaseDriver runs them) -------------------------------------
+    @property
+    def n_lim(self):
+        return self.cfg.packing.n_lim
+
+    def _enter(self, name):
+        enter_phase(self.sim, self.cfg, name, self.members)
+
+    def _criterion(self, name):
+        check = batched_criterion(_criterion_for(self.cfg, name))
+        return lambda: np.asarray(check(self.sim.systems))
+
+    def _chunk(self, name):
+        return self.cfg.packing.check_every
+
+    def _leave(self, name):
+        leave_phase(self.sim, name)
+
+    def _after(self, name):
+        if name == "calm":
+            self._delete_escaped()
+
+    def _failure(self, name, row, path):
+        p = self.cfg.packing
+        text = CRITERION_TEXT[name].format(**dataclasses.asdict(p))
+        return GenesisError(f"genesis phase '{name}' did not converge within n_lim = "
+                            f"{p.n_lim} steps: criterion '{text}' failed (servo error "
+                            f"{row['servo_error'].max():.3g}, aratio "
+                            f"{row['aratio'].max():.3g}, overlap ratio "
+                            f"{row['overlap_ratio'].max():.3g})", path)
 
 
 def _simulation(scene, systems, cfg):
@@ -763,7 +746,7 @@ def run_genesis(cfg: MaterialConfig, out_dir=None, progress=True, checkpoint_eve
                       checkpoint_every=checkpoint_every)
     fail = os.path.join(out_dir, "failed_state.h5") if out_dir else None
     gen.run(fail_path=fail)
-    reports = [material_report(gen.scene, member_system(gen.sim.systems, k), gen.regions)
+    reports = [material_report(gen.scene, member_system(gen.sim.systems, k), gen.member_regions(k))
                for k in range(len(gen.members))]
     summary = dict(name=cfg.name, members=[dataclasses.asdict(m) for m in gen.members],
                    cloud=gen.info, deleted_grains=[int(v) for v in gen.deleted], phases=gen.phase_log, run_time_s=time.time() - t0,

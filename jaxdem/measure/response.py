@@ -1,0 +1,378 @@
+r"""Post-processing of triaxial-test curves: resilient modulus, dilation onset, geogrid gain.
+
+Definitions follow physics.md §7 (triaxial test, resilient modulus, dilation) and the memo
+figures cited there (Fig. 2 for M_R, Fig. 42 for dilation onset, Fig. 47 for the gain factor).
+
+Sign convention: every input and output here is COMPRESSION-POSITIVE (geomechanics):
+
+* axial strain ``eps_a > 0`` when the specimen is shortened,
+* volumetric strain ``eps_v > 0`` when it contracts,
+* deviator ``sigma_d = sigma_axial - sigma_radial > 0`` in compression.
+
+The simulator's wall strains and stresses (physics.md §7, §6.3) are TENSION-positive, so the
+caller negates them before calling these functions. SI units: stresses and moduli in Pa,
+strains dimensionless, porosity a fraction in [0, 1).
+
+Everything here is plain numpy on the host (inputs are 1-D arrays of records); nothing is
+traced or compiled. Results are small frozen dataclasses whose ``to_dict()`` gives plain
+Python floats, ints, strings and lists, ready for ``json.dumps``.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from jaxdem.validation import ConfigError, check_finite, check_int, check_range
+
+__all__ = ["ResilientModulus", "DilationOnset", "GainFactor", "resilient_modulus",
+           "dilation_onset", "gain_factor", "gain_factor_curve", "cycle_branches"]
+
+# Slack on "is `at` inside a set's porosity range": only absorbs rounding of a midpoint.
+_RANGE_TOL = 1e-12
+
+
+# --------------------------------------------------------------------------- input checks
+
+def _series(name, value, min_len):
+    a = check_finite(name, value)
+    if a.ndim != 1:
+        raise ConfigError(f"{name} must be a 1-D array; got shape {a.shape}")
+    if a.size < min_len:
+        raise ConfigError(f"{name} needs at least {min_len} point(s); got {a.size}")
+    return a
+
+
+def _pair(name_x, x, name_y, y, min_len):
+    x = _series(name_x, x, min_len)
+    y = _series(name_y, y, min_len)
+    if x.size != y.size:
+        raise ConfigError(f"{name_x} and {name_y} must have the same length; "
+                          f"got {x.size} and {y.size}")
+    return x, y
+
+
+def _plain(v):
+    """Numpy scalars/arrays/tuples/dicts -> plain Python values for JSON."""
+    if isinstance(v, dict):
+        return {str(k): _plain(x) for k, x in v.items()}
+    if isinstance(v, (tuple, list, np.ndarray)):
+        return [_plain(x) for x in v]
+    if v is None or isinstance(v, (bool, str)):
+        return v
+    if isinstance(v, (np.bool_,)):
+        return bool(v)
+    if isinstance(v, (int, np.integer)):
+        return int(v)
+    return float(v)
+
+
+class _ToDict:
+    def to_dict(self):
+        return {f.name: _plain(getattr(self, f.name)) for f in dataclasses.fields(self)}
+
+
+# --------------------------------------------------------------------------- resilient modulus
+
+@dataclasses.dataclass(frozen=True)
+class ResilientModulus(_ToDict):
+    """M_R of one unload branch (Pa). `by_fraction` maps the unloaded fraction f of the deviator
+    range to the secant from the peak to where that fraction has been removed (Pa); in
+    `to_dict()` its keys become strings (as JSON would make them). Strains are
+    compression-positive; `recoverable_strain` = |peak_strain - end_strain|."""
+    secant: float
+    slope: float
+    slope_stderr: float
+    r2: float
+    by_fraction: dict
+    peak_stress: float
+    end_stress: float
+    peak_strain: float
+    end_strain: float
+    recoverable_strain: float
+
+
+def _linfit(x, y):
+    """Least-squares y = a + b x: (b, stderr of b, r2, mean x, mean y). Centred sums keep the
+    fit accurate when x is a small strain range around a large offset."""
+    xm, ym = x.mean(), y.mean()
+    dx, dy = x - xm, y - ym
+    sxx = float(dx @ dx)
+    b = float(dx @ dy) / sxx
+    res = dy - b * dx
+    ss_res, ss_tot = float(res @ res), float(dy @ dy)
+    n = x.size
+    # n - 2 degrees of freedom: two parameters fitted. With 2 points the fit is exact.
+    stderr = math.sqrt(ss_res / (n - 2) / sxx) if n > 2 else 0.0
+    r2 = 1.0 - ss_res / ss_tot if ss_tot > 0 else 1.0
+    return b, stderr, r2, xm, ym
+
+
+def resilient_modulus(eps_a, sigma_d, fractions=(0.1, 0.25, 0.5, 1.0)) -> ResilientModulus:
+    """Resilient modulus of the UNLOAD branch of a load-unload cycle [physics.md §7, memo Fig. 2].
+
+    eps_a, sigma_d: axial strain and deviator (Pa), compression-positive, in time order; the
+    first record is the peak (end of loading, see `cycle_branches`), the last the end of
+    unloading.
+
+    * secant = (sigma_d[0] - sigma_d[-1]) / |eps_a[0] - eps_a[-1]|, the memo definition over the
+      full unload;
+    * slope, slope_stderr, r2: least-squares d sigma_d / d eps_a over the whole branch;
+    * by_fraction[f]: secant from the peak to the first point where sigma_d has dropped by
+      f (sigma_d[0] - sigma_d[-1]), the crossing linearly interpolated between records so it is
+      not quantised by the sampling. physics.md §7 reports that DEM unloads are strongly
+      curved (stiffer at first), so M_R depends on f. f = 1 is the end record, i.e. exactly
+      `secant` (even if noise dips below the end stress earlier). nan where the crossing
+      has no strain change from the peak (infinite secant).
+    """
+    eps_a, sigma_d = _pair("eps_a", eps_a, "sigma_d", sigma_d, 3)
+    fr = check_range("fractions", fractions, lo=0.0, hi=1.0, lo_open=True)
+    fr = np.atleast_1d(fr)
+    if fr.ndim != 1 or fr.size == 0:
+        raise ConfigError(f"fractions must be a non-empty 1-D sequence; got shape {fr.shape}")
+
+    s0, s1 = float(sigma_d[0]), float(sigma_d[-1])
+    drop = s0 - s1
+    if not drop > 0:
+        raise ConfigError(
+            f"sigma_d does not unload: sigma_d[-1] = {s1!r} >= sigma_d[0] = {s0!r}; pass the unload "
+            f"branch in time order, compression-positive (peak first)")
+    e0, e1 = float(eps_a[0]), float(eps_a[-1])
+    rec = abs(e0 - e1)
+    if rec == 0:
+        raise ConfigError(f"eps_a does not change over the unload branch (eps_a[0] = eps_a[-1] = "
+                          f"{e0!r}); the modulus is undefined")
+    secant = drop / rec
+    # rec > 0 means eps_a is not constant, so the fit's sxx > 0.
+    slope, stderr, r2, _, _ = _linfit(eps_a, sigma_d)
+
+    by_fraction = {}
+    for f in fr:
+        f = float(f)
+        if f == 1.0:
+            by_fraction[f] = secant
+            continue
+        target = s0 - f * drop
+        # First record at or below the target; it exists since sigma_d[-1] < target.
+        i = int(np.argmax(sigma_d[1:] <= target)) + 1
+        sa, sb = sigma_d[i - 1], sigma_d[i]
+        # sa > target >= sb (i is the first crossing), so sa - sb > 0.
+        t = (sa - target) / (sa - sb)
+        e = eps_a[i - 1] + t * (eps_a[i] - eps_a[i - 1])
+        de = abs(e0 - e)
+        by_fraction[f] = f * drop / de if de > 0 else float("nan")
+
+    return ResilientModulus(secant=secant, slope=slope, slope_stderr=stderr, r2=r2,
+                            by_fraction=by_fraction, peak_stress=s0, end_stress=s1,
+                            peak_strain=e0, end_strain=e1, recoverable_strain=rec)
+
+
+# --------------------------------------------------------------------------- dilation onset
+
+@dataclasses.dataclass(frozen=True)
+class DilationOnset(_ToDict):
+    """Axial strain where eps_v(eps_a) peaks (contractive -> dilative), compression-positive.
+    eps_v_max is the peak of the SMOOTHED curve. reached=False (strain, eps_v_max nan, index
+    None) when the curve still contracts at the end of loading. index: record of the smoothed
+    maximum."""
+    strain: float
+    eps_v_max: float
+    reached: bool
+    index: int | None
+
+
+def _moving_average(y, window):
+    """Centred moving average over `window` records; near the ends the window is cut to the
+    records that exist (so the ends are still averaged, over fewer points)."""
+    h = window // 2
+    c = np.concatenate([[0.0], np.cumsum(y)])
+    idx = np.arange(y.size)
+    lo = np.maximum(idx - h, 0)
+    hi = np.minimum(idx + h + 1, y.size)
+    return (c[hi] - c[lo]) / (hi - lo)
+
+
+def dilation_onset(eps_a, eps_v, window=5) -> DilationOnset:
+    """Dilation onset of the LOADING branch [physics.md §7, memo Fig. 42].
+
+    eps_a (strictly increasing) and eps_v in time order, compression-positive, so contraction
+    raises eps_v and the onset is the maximum of eps_v(eps_a), where d eps_v / d eps_a = 0.
+    eps_v is first smoothed with a centred moving average of `window` (odd) records so sample
+    noise does not create spurious extrema. An interior maximum is refined with the parabola
+    through it and its two neighbours (exact for a locally quadratic curve). A maximum at the
+    first record means the material dilates from the start: onset = eps_a[0]. A maximum at the
+    last record means it is still contracting: reached=False.
+    """
+    eps_a, eps_v = _pair("eps_a", eps_a, "eps_v", eps_v, 3)
+    window = check_int("window", window, lo=1)
+    if window % 2 == 0:
+        raise ConfigError(f"window must be odd so the moving average is centred; got {window}")
+    if np.any(np.diff(eps_a) <= 0):
+        k = int(np.argmax(np.diff(eps_a) <= 0))
+        raise ConfigError(f"eps_a must be strictly increasing along the loading branch "
+                          f"(compression-positive); eps_a[{k + 1}] = {eps_a[k + 1]!r} <= "
+                          f"eps_a[{k}] = {eps_a[k]!r}")
+
+    s = _moving_average(eps_v, window)
+    k = int(np.argmax(s))
+    n = s.size
+    if k == n - 1:
+        return DilationOnset(strain=float("nan"), eps_v_max=float("nan"), reached=False, index=None)
+    if k == 0:
+        return DilationOnset(strain=float(eps_a[0]), eps_v_max=float(s[0]), reached=True, index=0)
+
+    x0, x1, x2 = eps_a[k - 1:k + 2]
+    y0, y1, y2 = s[k - 1:k + 2]
+    # Vertex of the parabola through three points with unequal spacing, relative to x1.
+    d0, d2 = x0 - x1, x2 - x1
+    g0, g2 = y0 - y1, y2 - y1  # both <= 0 at a maximum
+    den = d0 * d2 * (d0 - d2)
+    a = (g0 * d2 - g2 * d0) / den  # curvature coefficient
+    b = (g2 * d0 * d0 - g0 * d2 * d2) / den
+    if a < 0:
+        dx = -b / (2 * a)
+        # A max of three points has its vertex between the outer two; clip for rounding.
+        dx = min(max(dx, d0), d2)
+        x, y = x1 + dx, y1 + b * dx + a * dx * dx
+    else:  # collinear (flat) triple: no curvature to refine with
+        x, y = x1, y1
+    return DilationOnset(strain=float(x), eps_v_max=float(y), reached=True, index=k)
+
+
+# --------------------------------------------------------------------------- gain factor
+
+@dataclasses.dataclass(frozen=True)
+class GainFactor(_ToDict):
+    """Geogrid gain factor MR(grid)/MR(no grid) at porosity `at` [memo Fig. 47]. mr_grid and
+    mr_nogrid are the fitted MR (Pa) there; method = (grid, no-grid) fit kinds; extrapolated
+    when `at` lies outside either set's porosity range."""
+    at: float
+    mr_grid: float
+    mr_nogrid: float
+    ratio: float
+    method: tuple
+    extrapolated: bool
+
+
+@dataclasses.dataclass(frozen=True)
+class _Fit:
+    """MR(n) = mr_mean + b (n - n_mean); b = 0 for a constant."""
+    n_mean: float
+    mr_mean: float
+    b: float
+    method: str
+    lo: float
+    hi: float
+
+    def __call__(self, n):
+        return self.mr_mean + self.b * (np.asarray(n, float) - self.n_mean)
+
+
+def _fit_set(pname, porosity, mname, mr):
+    n, m = _pair(pname, porosity, mname, mr, 1)
+    check_range(pname, n, lo=0.0, hi=1.0, hi_open=True)
+    check_range(mname, m, lo=0.0, lo_open=True)
+    lo, hi = float(n.min()), float(n.max())
+    if n.size == 1:
+        return _Fit(lo, float(m[0]), 0.0, "single point", lo, hi)
+    if hi == lo:
+        # Repeats at one porosity carry no slope information: take their mean as constant.
+        return _Fit(lo, float(m.mean()), 0.0, "mean", lo, hi)
+    b, _, _, nm, mm = _linfit(n, m)
+    return _Fit(nm, mm, b, "linear fit", lo, hi)
+
+
+def _fits(porosity_grid, mr_grid, porosity_nogrid, mr_nogrid):
+    return (_fit_set("porosity_grid", porosity_grid, "mr_grid", mr_grid),
+            _fit_set("porosity_nogrid", porosity_nogrid, "mr_nogrid", mr_nogrid))
+
+
+def _ratio(fg, fn, at):
+    mg, mn = fg(at), fn(at)
+    if np.any(mn <= 0):
+        bad = np.atleast_1d(at)[np.argmax(np.atleast_1d(mn) <= 0)]
+        raise ConfigError(f"mr_nogrid: the {fn.method} gives MR <= 0 at porosity {float(bad)!r}; "
+                          f"the ratio is meaningless there")
+    return mg, mn, mg / mn
+
+
+def gain_factor(porosity_grid, mr_grid, porosity_nogrid, mr_nogrid, at=None) -> GainFactor:
+    """Geogrid gain factor MR(grid)/MR(no grid) at EQUAL porosity [physics.md §7, memo Fig. 47].
+
+    Each set is (porosity, MR in Pa) points of equal length, >= 1. A set of >= 2 points is fitted
+    MR = a + b n by least squares ('linear fit'); one point is a constant MR ('single point');
+    several points all at one porosity are a constant at their mean ('mean'). Comparing at
+    equal porosity matters because MR rises steeply as porosity falls, so a raw ratio mixes
+    the grid effect with packing differences.
+
+    at: porosity to compare at. Default: the midpoint of the overlap of the two porosity
+    ranges; if they do not overlap, the mean of all porosities (extrapolated=True).
+    extrapolated is also True when `at` lies outside either set's range (by > 1e-12).
+    """
+    fg, fn = _fits(porosity_grid, mr_grid, porosity_nogrid, mr_nogrid)
+    lo, hi = max(fg.lo, fn.lo), min(fg.hi, fn.hi)
+    if at is None:
+        if lo <= hi:
+            at = 0.5 * (lo + hi)
+        else:
+            allp = np.concatenate([np.atleast_1d(np.asarray(porosity_grid, float)),
+                                   np.atleast_1d(np.asarray(porosity_nogrid, float))])
+            at = float(allp.mean())
+    else:
+        at = float(check_range("at", at, lo=0.0, hi=1.0, hi_open=True))
+    extrapolated = bool(lo > hi or any(at < f.lo - _RANGE_TOL or at > f.hi + _RANGE_TOL
+                                       for f in (fg, fn)))
+    mg, mn, r = _ratio(fg, fn, at)
+    return GainFactor(at=float(at), mr_grid=float(mg), mr_nogrid=float(mn), ratio=float(r),
+                      method=(fg.method, fn.method), extrapolated=extrapolated)
+
+
+def gain_factor_curve(porosity_grid, mr_grid, porosity_nogrid, mr_nogrid, porosities):
+    """MR(grid)/MR(no grid) at each of `porosities` (1-D array), with the fits of `gain_factor`."""
+    fg, fn = _fits(porosity_grid, mr_grid, porosity_nogrid, mr_nogrid)
+    p = _series("porosities", porosities, 1)
+    check_range("porosities", p, lo=0.0, hi=1.0, hi_open=True)
+    return _ratio(fg, fn, p)[2]
+
+
+# --------------------------------------------------------------------------- stage split
+
+def cycle_branches(stage):
+    """(loading, unloading) slices of the first load-unload cycle from the per-record stage index
+    (0 = loading, 1 = unloading, larger = later stages; records before the first 0, e.g. seating,
+    are skipped). The unloading slice starts at the LAST loading record, the peak, so the unload
+    branch passed to `resilient_modulus` begins at the peak."""
+    st = _series("stage", stage, 1)
+    if np.any(st != np.round(st)):
+        k = int(np.argmax(st != np.round(st)))
+        raise ConfigError(f"stage must hold integer stage indices; got {st[k]!r} at index {k}")
+    st = st.astype(np.int64)
+    zeros = np.flatnonzero(st == 0)
+    if zeros.size == 0:
+        raise ConfigError("stage: no loading stage (0) in the records")
+    i0 = int(zeros[0])
+    i1 = i0 + int(np.argmax(np.append(st[i0:], -1) != 0))  # end of the first run of 0
+    if i1 >= st.size or st[i1] != 1:
+        found = "records end" if i1 >= st.size else f"stage {int(st[i1])} follows"
+        raise ConfigError(f"stage: no unloading stage (1) directly after the loading stage "
+                          f"(records {i0}..{i1 - 1}); {found}")
+    j1 = i1 + int(np.argmax(np.append(st[i1:], -1) != 1))  # end of the run of 1
+    return slice(i0, i1), slice(i1 - 1, j1)
+
+
+def to_zero_deviator(eps_a, sigma_d):
+    """The unload branch up to where the deviator is fully removed: the records from the
+    peak to the first one with sigma_d <= 0, the last replaced by the interpolated zero
+    crossing. A strain-controlled unload stage back to the start strain overshoots into
+    extension when the cycle left a permanent strain; that extension is reloading, not
+    recovery, so M_R = sigma_d,cyclic / eps_recoverable (memo Fig. 2) stops at zero
+    deviator. Branches that stay in compression are returned whole."""
+    eps_a, sigma_d = _pair("eps_a", eps_a, "sigma_d", sigma_d, 2)
+    below = np.nonzero(sigma_d <= 0.0)[0]
+    if below.size == 0 or below[0] == 0:
+        return eps_a, sigma_d
+    k = int(below[0])
+    t = sigma_d[k - 1] / (sigma_d[k - 1] - sigma_d[k])
+    e0 = eps_a[k - 1] + t * (eps_a[k] - eps_a[k - 1])
+    return np.append(eps_a[:k], e0), np.append(sigma_d[:k], 0.0)

@@ -1,0 +1,309 @@
+"""Triaxial test (issue 5): strain-controlled platens, seating, load-unload stages, moisture,
+traced test inputs, resume, results on disk, bad input.
+
+The specimen is the small genesis material of test_genesis.py (about 50 grains of the AG
+grading in a 60 x 60 x 90 mm box at 200 kPa), so a whole test runs in seconds; the AG
+examples themselves are run by benchmarks/triaxial_table.py.
+"""
+import dataclasses
+import json
+import os
+
+import h5py
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxdem import validation as V
+from jaxdem.bodies import box_walls, make_spheres
+from jaxdem.bodies.vessel import direction_lengths
+from jaxdem.contacts.hill import WET
+from jaxdem.dynamics.control import control_strain, make_control
+from jaxdem.dynamics.forces import pair_geometry
+from jaxdem.dynamics.step import make_step
+from jaxdem.procedures import genesis as G
+from jaxdem.procedures import triaxial as T
+from jaxdem.scene import PairInteraction, Scene, TimestepPolicy, hill_params, make_system
+
+from test_genesis import small_config
+
+# the small test: confinement = the material pressure, 0.5 % cycle at 2 /s (~700 steps a stage)
+TEST = T.TestConfig(confinement=2e5, strain_rate=2.0, cycle_strain=5e-3, seat_aratio=1e-4,
+                    record_every=25, check_every=250, n_lim=100000)
+
+
+@pytest.fixture(scope="module")
+def material(tmp_path_factory):
+    out = tmp_path_factory.mktemp("material")
+    G.run_genesis(small_config(), str(out), progress=False)
+    return str(out / "material.h5")
+
+
+def _specimens(path, n=1, wet=False):
+    scene, system, cfg, _ = G.load_material(path)
+    systems = jax.tree_util.tree_map(lambda a: jnp.stack([a] * n), system)
+    return T.test_scene(scene, wet), systems
+
+
+@pytest.fixture(scope="module")
+def dry_run(material):
+    scene, systems = _specimens(material)
+    tri = T.Triaxial(TEST, scene, systems, progress=False).run()
+    return tri, tri.records(), tri.trace()
+
+
+# -- strain-controlled platens ----------------------------------------------------------------
+
+def test_strain_control_lands_on_the_target_and_holds():
+    """A wall pair under strain control moves at most at 1/2 rate L0 per wall, lands on the
+    target strain to rounding (1e-12: the last step's velocity is the exact remainder) and
+    then stays; the other directions are untouched."""
+    b = make_spheres(np.zeros((1, 3)), [0.005], density=2650.0, young=29e9, poisson=0.15)
+    walls = box_walls(np.full(3, -0.05), np.full(3, 0.05), emod=5e8)
+    sc = Scene((PairInteraction("gg", "hill"),), (-0.1,) * 3, (0.1,) * 3, skin=1e-3,
+               timestep=TimestepPolicy("fixed"), servo=True)
+    c = make_control(walls, target=1.0, active=False)
+    c = c.replace(strain_on=jnp.array([False, False, True]), strain_target=jnp.array([0, 0, -0.01]),
+                  rate=jnp.asarray(10.0))
+    s = make_system(sc, b, walls, (hill_params(),), dt=1e-5, control=c)
+    step = jax.jit(lambda s: make_step(sc)(s)[0])
+    speeds, strains = [], []
+    for _ in range(150):        # 0.01 strain at 10 /s = 1e-3 s = 100 steps, then hold
+        s = step(s)
+        speeds.append(float(jnp.max(jnp.abs(s.walls.velocity[4:, 2]))))
+        strains.append(np.asarray(control_strain(s)))
+    strains = np.asarray(strains)
+    assert max(speeds) <= 0.5 * 10.0 * 0.1 * (1 + 1e-12)
+    assert abs(strains[-1, 2] + 0.01) < 1e-12
+    assert np.all(np.abs(strains[105:, 2] + 0.01) < 1e-12)        # holds after landing
+    assert np.all(strains[:, :2] == 0.0)
+    assert speeds[-1] < 1e-9
+
+
+def test_a_schedule_of_targets_advances_on_the_device():
+    """Targets (-1 %, -0.5 %): the second applies from the step after the first lands; the
+    landing step is labelled with the stage it ran in; the last target holds."""
+    b = make_spheres(np.zeros((1, 3)), [0.005], density=2650.0, young=29e9, poisson=0.15)
+    walls = box_walls(np.full(3, -0.05), np.full(3, 0.05), emod=5e8)
+    sc = Scene((PairInteraction("gg", "hill"),), (-0.1,) * 3, (0.1,) * 3, skin=1e-3,
+               timestep=TimestepPolicy("fixed"), servo=True)
+    c = make_control(walls, target=1.0, active=False)
+    c = c.replace(strain_on=jnp.array([False, False, True]), strain_target=jnp.array([0, 0, -0.01]),
+                  rate=jnp.asarray(10.0), schedule=jnp.array([-0.01, -0.005]),
+                  strain_tol=jnp.asarray(1e-9))
+    s = make_system(sc, b, walls, (hill_params(),), dt=1e-5, control=c)
+    step = jax.jit(lambda s: make_step(sc)(s)[0])
+    rows = []
+    for _ in range(200):
+        s = step(s)
+        rows.append((float(control_strain(s)[2]), int(s.control.step_stage), int(s.control.stage)))
+    eps, ran, now = (np.asarray(v) for v in zip(*rows))
+    k = int(np.argmax(ran == 1))                         # first step run in stage 1
+    assert abs(eps[k - 1] + 0.01) < 1e-12 and ran[k - 1] == 0 and now[k - 1] == 1
+    assert eps[k] > eps[k - 1]                           # reversed right after landing
+    assert abs(eps[-1] + 0.005) < 1e-12 and now[-1] == 1
+
+
+# -- the test on the small material -------------------------------------------------------------
+
+def test_stages_end_on_their_strains_under_the_confinement(dry_run):
+    """Each stage ends on its target axial strain (within tol_strain of the increment) with
+    the lateral servo near P_c; strains were zeroed at the start of loading."""
+    tri, rec, tr = dry_run
+    stage = tr["stage"][:, 0]
+    ea = tr["eps_a"][:, 0]
+    for k, target in ((0, -TEST.cycle_strain), (1, 0.0)):
+        last = np.nonzero(stage == k)[0][-1]
+        assert abs(ea[last] - target) <= TEST.tol_strain * TEST.cycle_strain
+        lateral = -tr["sigma_r"][last, 0]
+        # the lateral servo lags the moving platens (up to ~4 % here, at the fast 2 /s of this
+        # small test); 5 eps_P bounds that lag, and every run reports its own
+        # (max_servo_error_loading; about 1 % for AG at 1 /s)
+        assert abs(lateral - TEST.confinement) <= 5 * TEST.tol_pressure * TEST.confinement
+    first = np.nonzero(rec["stage"][:, 0] == 0)[0][0]
+    assert rec["eps_a"][first, 0] == 0.0
+    # loading compresses and raises the deviator (compression +)
+    peak = np.nonzero(stage == 0)[0][-1]
+    assert -tr["sigma_d"][peak, 0] > 0.1 * TEST.confinement
+
+
+def test_resilient_modulus_matches_the_trace(dry_run):
+    """analyse() against an independent recomputation from the per-step trace: the secant
+    from the peak to the zero-deviator crossing (linear interpolation between the two steps
+    around it) to 1e-9; the slope and the measurement-based MR are positive and finite."""
+    tri, rec, tr = dry_run
+    out = T.analyse(tr, rec)
+    stage = tr["stage"][:, 0]
+    ea, q = -tr["eps_a"][:, 0], -tr["sigma_d"][:, 0]
+    un = np.nonzero(stage == 1)[0]
+    peak = un[0] - 1
+    qq, ee = q[peak:un[-1] + 1], ea[peak:un[-1] + 1]
+    k = np.nonzero(qq <= 0)[0]
+    if k.size:
+        k = k[0]
+        e0 = ee[k - 1] + qq[k - 1] / (qq[k - 1] - qq[k]) * (ee[k] - ee[k - 1])
+    else:
+        e0 = ee[-1]
+    mr = qq[0] / (ee[0] - e0)
+    assert out["resilient_modulus_Pa"] == pytest.approx(mr, rel=1e-9)
+    assert out["deviator_at_peak_Pa"] == pytest.approx(q[peak], rel=1e-12)
+    for key in ("resilient_modulus_slope_Pa", "resilient_modulus_measured_Pa"):
+        assert np.isfinite(out[key]) and out[key] > 0
+    assert out["peak_axial_strain"] == pytest.approx(TEST.cycle_strain, rel=TEST.tol_strain)
+
+
+def test_wetting_bridges_the_close_pairs_and_later_contacts_stay_dry(material):
+    """make_wet at the start wets exactly the pairs within the gap (counted here from the
+    positions); no bridge is created later; suction is traced only in the wet scene."""
+    scene, systems = _specimens(material, wet=True)
+    member = T.TestMember(2e5, 3e4, 2.0, 5e-3)
+    tri = T.Triaxial(TEST, scene, systems, [member], progress=False)
+    tri.run(until="wet")
+    s = jax.tree_util.tree_map(lambda a: a[0], tri.sim.systems)
+    x, r = np.asarray(s.bodies.position), np.asarray(s.bodies.radius)
+    d = np.linalg.norm(x[:, None] - x[None], axis=-1) - r[:, None] - r[None]
+    expect = int(np.sum(np.triu(d <= TEST.wet_gap, 1)))
+    plist = s.pairs[0]
+    wet = int(np.sum(np.asarray(plist.history.moisture) == WET))
+    assert wet == expect > 0
+    tri.run()
+    rec = tri.records()
+    assert np.all(np.diff(rec["wet_bridges"][:, 0]) <= 0)       # only ruptures, no new bridges
+    assert T.analyse(tri.trace(), rec)["wet_bridges_start"] == expect
+
+
+def test_test_inputs_are_traced_per_member(material):
+    """Two specimens with different confinement, strain rate and cycle strain run as one
+    vmapped program, each on its own targets."""
+    scene, systems = _specimens(material, n=2)
+    members = [T.TestMember(2e5, 0.0, 2.0, 5e-3), T.TestMember(3e5, 0.0, 3.0, 3e-3)]
+    tri = T.Triaxial(TEST, scene, systems, members, progress=False).run()
+    tr = tri.trace()
+    for k, m in enumerate(members):
+        peak = np.nonzero(tr["stage"][:, k] == 0)[0][-1]      # each member's own stage switch
+        assert tr["eps_a"][peak, k] == pytest.approx(-m.cycle_strain, rel=TEST.tol_strain)
+        assert -tr["sigma_r"][peak, k] == pytest.approx(m.confinement, rel=5 * TEST.tol_pressure)
+        assert abs(tr["eps_a"][-1, k]) <= TEST.tol_strain * m.cycle_strain
+    # the faster member (3 /s, 0.3 %) reverses earlier than the other: stages are per member
+    assert np.argmax(tr["stage"][:, 1] == 1) < np.argmax(tr["stage"][:, 0] == 1)
+    assert tri.sim.batched
+
+
+def test_checkpoint_resume_is_bit_exact(material, tmp_path):
+    """Interrupt in the middle of loading, save, restore into a fresh driver and finish: the
+    records and the per-step trace equal those of an uninterrupted run bit for bit."""
+    scene, systems = _specimens(material)
+    ref = T.Triaxial(TEST, scene, systems, progress=False).run()
+    ckpt = str(tmp_path / "ckpt.h5")
+    a = T.Triaxial(TEST, scene, systems, progress=False)
+    a.run(until="seat")
+    a.run(max_steps=400)                   # into the loading stage
+    assert a.phases[a.phase] == "load" and a.entered
+    a.save(ckpt)
+    b = T.Triaxial(TEST, scene, systems, progress=False).restore(ckpt)
+    b.run()
+    rec, full = b.records(), ref.records()
+    for k in ("eps_a", "sigma_d", "eps_v", "meas_strain", "step"):
+        np.testing.assert_array_equal(rec[k], full[k])
+    for k in ("eps_a", "sigma_d", "stage"):
+        np.testing.assert_array_equal(b.trace()[k], ref.trace()[k])
+
+
+@pytest.mark.parametrize("change, field", [
+    (dict(confinement=0.0), "test.confinement"), (dict(strain_rate=-1.0), "test.strain_rate"),
+    (dict(cycle_strain=0.5), "test.cycle_strain"), (dict(stages=(-1.0, 0.0)), "test.stages"),
+    (dict(suction=-5.0), "test.suction"), (dict(record_every=0), "test.record_every")])
+def test_bad_test_input_names_the_field(change, field):
+    with pytest.raises(V.ConfigError, match=field):
+        dataclasses.replace(TEST, **change)
+
+
+def test_suction_on_a_dry_scene_is_refused(material):
+    scene, systems = _specimens(material, wet=False)
+    with pytest.raises(V.ConfigError, match="not declared wet"):
+        T.Triaxial(TEST, scene, systems, [T.TestMember(2e5, 2e4, 2.0, 5e-3)], progress=False)
+
+
+TRIAXIAL_TOML = """
+[triaxial]
+name = "small_dry"
+material = "{material}"
+[triaxial.test]
+confinement = 2.0e5
+strain_rate = 2.0
+cycle_strain = 5.0e-3
+seat_aratio = 1.0e-4
+record_every = 25
+check_every = 250
+"""
+
+
+def test_cli_triaxial_writes_results_summary_and_figures(material, tmp_path, capsys):
+    """`jaxdem triaxial CONFIG --out DIR` from a saved material: exit 0, results.h5 with the
+    records, summary.json with the response; an unknown field is exit 2 naming it."""
+    from jaxdem.cli import main
+    cfg = tmp_path / "t.toml"
+    cfg.write_text(TRIAXIAL_TOML.format(material=material))
+    out = tmp_path / "out"
+    assert main(["triaxial", str(cfg), "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["result"]["resilient_modulus_Pa"] > 0
+    with h5py.File(out / "results.h5", "r") as f:
+        assert "eps_a" in f["history"] and f["history"]["eps_a"].shape[0] > 10
+    for p in summary["figures"]:
+        assert os.path.exists(p)
+    bad = tmp_path / "bad.toml"
+    bad.write_text(TRIAXIAL_TOML.format(material=material).replace("strain_rate", "strainrate"))
+    assert main(["triaxial", str(bad), "--out", str(tmp_path / "bad")]) == 2
+    assert "strainrate" in capsys.readouterr().err
+
+
+STUDY_CASE = TRIAXIAL_TOML.replace('name = "small_dry"', 'name = "{name}"').replace(
+    "confinement = 2.0e5", "confinement = {pc}")
+
+
+def test_study_runs_cases_tables_gain_factor_and_resumes(material, tmp_path, capsys):
+    """`jaxdem study CONFIG --out DIR`: every case, the summary table, a gain factor from
+    the library function, results.h5 with every case; a second call reads the finished
+    cases back instead of running them."""
+    from jaxdem.cli import main
+    from jaxdem.measure.response import gain_factor
+    for name, pc in (("a", "2.0e5"), ("b", "2.5e5")):
+        (tmp_path / f"{name}.toml").write_text(STUDY_CASE.format(material=material, name=name, pc=pc))
+    (tmp_path / "study.toml").write_text('[study]\nname = "small"\ncases = ["a.toml", "b.toml"]\n'
+                                         'gain = [["b", "a"]]\n')
+    out = tmp_path / "out"
+    assert main(["study", str(tmp_path / "study.toml"), "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "| a |" in text and "| b |" in text and "gain factor b / a" in text
+    s = json.loads((out / "summary.json").read_text())
+    ra, rb = s["cases"]["a"], s["cases"]["b"]
+    expect = gain_factor([rb["porosity"]], [rb["resilient_modulus_Pa"]], [ra["porosity"]],
+                         [ra["resilient_modulus_Pa"]])
+    assert s["gain_factors"][0]["ratio"] == pytest.approx(expect.ratio, rel=1e-12)
+    with h5py.File(out / "results.h5", "r") as f:
+        assert {"a", "b"} <= set(f) and "trace" in f["a"]
+    assert main(["study", str(tmp_path / "study.toml"), "--out", str(out)]) == 0
+    assert capsys.readouterr().out.count("done earlier") == 2
+
+
+def test_the_main_job_and_every_shipped_config_load():
+    """The README's main job (configs/studies/ag.toml) and the eight triaxial configs load,
+    with their materials; C5Q's grid fits its vessel (checked when the grid is made)."""
+    from jaxdem.procedures.study import load_study_config
+    root = os.path.join(os.path.dirname(__file__), "..", "configs")
+    study = load_study_config(os.path.join(root, "studies", "ag.toml"))
+    assert len(study.cases) == 2 and study.gain == (("AG_SS20_dry", "AG_dry"),)
+    names = set()
+    for mat in ("ag", "ag_ss20", "c5q", "c5q_ss20"):
+        for moist in ("dry", "wet"):
+            cfg = T.load_triaxial_config(os.path.join(root, "triaxial", f"{mat}_{moist}.toml"))
+            names.add(cfg.name)
+            m = G.load_material_config(cfg.material_path)
+            assert (cfg.test.suction > 0) == (moist == "wet")
+            if m.grid is not None:
+                G.make_grid(m)
+    assert len(names) == 8
+    with open(os.path.join(root, "..", "run.sh")) as fh:
+        assert "jaxdem study configs/studies/ag.toml" in fh.read()
