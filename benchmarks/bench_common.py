@@ -8,3 +8,15 @@ def run_header(meta):
                if meta["engine_files_modified"] else "")
             + f"; 1-min load average before / after {meta['load_before']} / {meta['load_after']} "
             f"(other jobs shared the 2 cores when above ~1); total script time {meta['total_s']:.0f} s. ")
+
+
+def specimen(path, n=1):
+    """(scene, systems, material cfg, regions) of a saved material: n stacked copies of its
+    System and the measurement spheres it was measured with."""
+    import jax
+    import jax.numpy as jnp
+    from jaxdem.procedures.genesis import load_material
+    from jaxdem.procedures.triaxial import material_regions
+    scene, system, mcfg, _ = load_material(path)
+    systems = jax.tree_util.tree_map(lambda a: jnp.stack([a] * n), system)
+    return scene, systems, mcfg, material_regions(mcfg, system.dt.dtype)

@@ -18,15 +18,13 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
-import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from accuracy import run_meta            # noqa: E402
-from bench_common import run_header     # noqa: E402
-from jaxdem.measure import vessel_regions  # noqa: E402
+from bench_common import run_header, specimen  # noqa: E402
 from jaxdem.procedures import triaxial as T  # noqa: E402
-from jaxdem.procedures.genesis import load_material, load_material_config, run_genesis  # noqa: E402
+from jaxdem.procedures.genesis import load_material_config, run_genesis  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.join(HERE, "..")
@@ -42,9 +40,7 @@ def main():
     cfg = T.load_triaxial_config(os.path.join(ROOT, "configs", "triaxial", "ag_dry.toml"))
     if not os.path.exists(args.material):
         run_genesis(load_material_config(cfg.material_path), os.path.dirname(args.material))
-    scene, system, mcfg, _ = load_material(args.material)
-    regions = vessel_regions(*mcfg.vessel.shape().bounds(), dtype=system.dt.dtype)
-    systems = jax.tree_util.tree_map(lambda a: a[None], system)
+    scene, systems, mcfg, regions = specimen(args.material)
     d_mean = 0.5 * (mcfg.grading.d_lo + mcfg.grading.d_hi)
     rows = []
     for rate in args.rates:

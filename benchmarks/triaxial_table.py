@@ -22,6 +22,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from accuracy import run_meta            # noqa: E402
 from bench_common import run_header     # noqa: E402
 from jaxdem.procedures.study import load_study_config, run_study  # noqa: E402
+from jaxdem.procedures.triaxial import load_triaxial_config  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.join(HERE, "..")
@@ -42,9 +43,17 @@ def main():
     ap.add_argument("--fresh", action="store_true")
     args = ap.parse_args()
     t0, load0 = time.perf_counter(), "%.1f" % os.getloadavg()[0]
-    summary = run_study(load_study_config(args.study), args.out, progress=True, fresh=args.fresh)
+    study = load_study_config(args.study)
+    summary = run_study(study, args.out, progress=True, fresh=args.fresh)
     meta = run_meta(t0, load0)
     cases = summary["cases"]
+    genesis_s, test_s = {}, {}
+    for c in study.cases:      # genesis times from each material's own summary
+        t = load_triaxial_config(c)
+        mat = os.path.splitext(os.path.basename(t.material_path))[0]
+        with open(os.path.join(args.out, "materials", mat, "summary.json")) as fh:
+            genesis_s[t.name] = json.load(fh)["run_time_s"]
+        test_s[t.name] = summary["run_time_s"][t.name] - summary["material_time_s"][t.name]
     lines = ["# Triaxial tests of the AG materials (memo §3.1)", "",
              run_header(meta), "",
              f"`python benchmarks/triaxial_table.py` (study `{os.path.relpath(args.study, ROOT)}`, "
@@ -55,7 +64,7 @@ def main():
              "(strain). Strain rate 0.5 /s (quasi-static check: `triaxial_rate.md`).", "",
              "| case | porosity | MR secant (MPa) | MR slope (MPa) | MR measured (MPa) | MR over the whole unload stage (MPa) | "
              "σ_d at 1 % (MPa) | dilation onset (% axial) | ε_v at 1 % (%) | wet bridges | memo MR (MPa) | "
-             "genesis (s) | test (s) |",
+             "genesis of its material (s) | test (s) |",
              "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|---:|"]
     for k, r in cases.items():
         dil = f"{r['dilation_onset_strain'] * 100:.3f}" if r["dilation_reached"] else "not reached"
@@ -64,8 +73,7 @@ def main():
             f"{r['resilient_modulus_slope_Pa'] / 1e6:.0f} | {r['resilient_modulus_measured_Pa'] / 1e6:.0f} | "
             f"{r['resilient_modulus_whole_stage_Pa'] / 1e6:.0f} | {r['deviator_at_peak_Pa'] / 1e6:.3f} | {dil} | "
             f"{r['volumetric_strain_at_peak'] * 100:.3f} | {r['wet_bridges_start']} | "
-            f"{MEMO.get(k, {}).get('mr', '–')} | {summary['material_time_s'][k]:.0f} | "
-            f"{summary['run_time_s'][k] - summary['material_time_s'][k]:.0f} |")
+            f"{MEMO.get(k, {}).get('mr', '–')} | {genesis_s[k]:.0f} | {test_s[k]:.0f} |")
     lines += ["", "MR by the fraction of the deviator removed (secant from the peak, MPa; "
               "physics.md §7 asks for it):", "",
               "| case | 10 % | 25 % | 50 % | 100 % |", "|---|---:|---:|---:|---:|"]
@@ -78,10 +86,11 @@ def main():
     for g in summary["gain_factors"]:
         lines.append(f"- {g['grid']} / {g['nogrid']}: {g['ratio']:.3f} at porosity {g['at']:.4f}"
                      + (" (extrapolated)" if g["extrapolated"] else ""))
-    total = sum(summary["run_time_s"].values())
-    lines += ["", f"Sum of the case run times: {total:.0f} s (each material's genesis counted in "
-              "the first case that needed it; the memo's goal for the whole AG study is 5 min). "
-              f"This script's own wall time: {meta['total_s']:.0f} s.",
+    total = sum(set(genesis_s.values())) + sum(test_s.values())
+    lines += ["", f"The whole study: {total:.0f} s = each material's genesis once + every test "
+              "(compilation included; the issue's goal is 5 min). Cases may have been run by "
+              "earlier calls of this script (it resumes); the load average above is that of this "
+              f"call, whose own wall time was {meta['total_s']:.0f} s.",
               "", "memo: MR of dry AG without grid 239 MPa (goal ±15 %); the grid and moisture raise "
               "σ_d at 1 %; the grid delays dilation onset; the other MR are similar."]
     os.makedirs(OUT, exist_ok=True)

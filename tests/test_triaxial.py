@@ -43,7 +43,7 @@ def material(tmp_path_factory):
 def _specimens(path, n=1, wet=False):
     scene, system, cfg, _ = G.load_material(path)
     systems = jax.tree_util.tree_map(lambda a: jnp.stack([a] * n), system)
-    return T.test_scene(scene, wet), systems
+    return T.scene_for_test(scene, wet), systems
 
 
 @pytest.fixture(scope="module")
@@ -307,3 +307,31 @@ def test_the_main_job_and_every_shipped_config_load():
     assert len(names) == 8
     with open(os.path.join(root, "..", "run.sh")) as fh:
         assert "jaxdem study configs/studies/ag.toml" in fh.read()
+
+
+def test_seating_that_stalls_is_reported_not_hidden(material):
+    """An unreachable seat_aratio: after seat_n_lim steps with the servo within eps_P the
+    test loads anyway and records the phase as unconverged; with the servo off target
+    (an impossible eps_P) it stops with TriaxialError instead."""
+    scene, systems = _specimens(material)
+    t = dataclasses.replace(TEST, seat_aratio=1e-14, seat_n_lim=500)
+    tri = T.Triaxial(t, scene, systems, progress=False).run()
+    assert [u["phase"] for u in tri._unconverged] == ["seat"]
+    assert tri.phase == len(tri.phases)
+    t = dataclasses.replace(t, tol_pressure=1e-13)
+    with pytest.raises(T.TriaxialError, match="seat"):
+        T.Triaxial(t, scene, systems, progress=False).run()
+
+
+def test_grid_mass_scaling_touches_only_the_grid():
+    """test.grid_density_scale multiplies the grid balls' mass and inertia, not the grains'."""
+    from jaxdem.bodies import GRID, GRAIN
+    b = make_spheres(np.zeros((3, 3)) + np.arange(3)[:, None] * 0.1, [0.005, 0.001, 0.001],
+                     density=2650.0, young=29e9, poisson=0.15,
+                     group=np.array([GRAIN, GRID, GRID], np.int32))
+    s = make_system(Scene((PairInteraction("gg", "hill"),), (-1.0,) * 3, (1.0,) * 3, skin=1e-3),
+                    b, params=(hill_params(),))
+    out = T.scale_grid_mass(s, 100.0)
+    np.testing.assert_allclose(np.asarray(out.bodies.mass), np.asarray(b.mass) * [1, 100, 100], rtol=1e-15)
+    np.testing.assert_allclose(np.asarray(out.bodies.inertia), np.asarray(b.inertia) * [1, 100, 100],
+                               rtol=1e-15)

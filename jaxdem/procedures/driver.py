@@ -27,6 +27,12 @@ class PhaseDriver:
     _rebuilds0 = 0
 
     @property
+    def _unconverged(self):
+        if "_unconv" not in self.__dict__:
+            self._unconv = []
+        return self._unconv
+
+    @property
     def _step(self):
         """The most advanced member's step count (host)."""
         return int(np.asarray(self.sim.systems.step).max())
@@ -90,7 +96,11 @@ class PhaseDriver:
                 self._say(row, name, force=ok)
                 if ok:
                     break
-                if taken >= self.n_lim:
+                if taken >= self._limit(name):
+                    if self._accept(name, row):      # ends unconverged by design; logged
+                        self._unconverged.append(dict(phase=name, step=self._step,
+                                                      aratio=float(np.max(row["aratio"]))))
+                        break
                     if fail_path:
                         os.makedirs(os.path.dirname(os.path.abspath(fail_path)), exist_ok=True)
                         self.save(fail_path)
@@ -114,3 +124,11 @@ class PhaseDriver:
 
     def _after(self, name):
         pass
+
+    def _limit(self, name):
+        """Steps after which the phase is judged (failure unless `_accept`)."""
+        return self.n_lim
+
+    def _accept(self, name, row):
+        """Whether a phase that reached its limit may end unconverged (default: never)."""
+        return False

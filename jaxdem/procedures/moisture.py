@@ -29,7 +29,9 @@ def check_wet(system, scene, suction, gap, interaction=0):
     p = system.params[interaction]
     if not isinstance(p, HillParams):
         raise V.ConfigError("make_wet applies to hill interactions only")
-    reach = float(np.min(np.asarray(p.rupture))) * float(np.min(np.asarray(system.bodies.radius)))
+    # the bodies this interaction joins (grains), not e.g. the much smaller grid balls
+    mine = np.isin(np.asarray(system.bodies.group), inter.groups)
+    reach = float(np.min(np.asarray(p.rupture))) * float(np.min(np.asarray(system.bodies.radius)[mine]))
     if gap > reach:
         raise V.ConfigError(f"gap {gap} m exceeds the rupture distance of the smallest grains "
                             f"({reach} m): wet bridges would rupture at once")

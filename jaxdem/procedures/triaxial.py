@@ -62,9 +62,14 @@ class TestConfig:
     pairs within wet_gap g_m (m) at the start; strain_rate (1/s): each platen moves at
     1/2 rate H0; cycle_strain c and stages (multipliers of c, negative = compression; the
     default (-1, 1) is one load-unload cycle); tol_pressure eps_P and seat_aratio end the
-    seating; tol_strain (fraction of a stage increment) ends a stage; n_lim steps per
-    phase; record_every steps between records; v_lim_factor: the lateral servo's speed
-    limit in units of the platen speed [SRC fistPkg: 20]."""
+    seating; seat_n_lim [PROP]: after that many seating steps with every servo within
+    eps_P, the test goes on even if the average ratio is still above seat_aratio (wet grid
+    specimens stall at 1e-5..1e-4 from intermittent events; the summary reports it);
+    tol_strain (fraction of a stage increment) ends a stage; n_lim steps per phase; record_every steps between records; v_lim_factor: the lateral servo's speed
+    limit in units of the platen speed [SRC fistPkg: 20]. grid_density_scale [PROP]: the
+    grid balls' masses (and inertias) are multiplied by this for the test (1 = real; the
+    free grid's light balls set a timestep ~15x below the grains'; benchmarks/
+    triaxial_grid_mass.py measures what the scaling does to MR)."""
     confinement: float = 1e6
     suction: float = 0.0
     wet_gap: float = 3e-3
@@ -73,11 +78,13 @@ class TestConfig:
     stages: Tuple[float, ...] = (-1.0, 1.0)
     tol_pressure: float = 1e-2
     seat_aratio: float = 1e-5
+    seat_n_lim: int = 50_000
     tol_strain: float = 1e-4
     n_lim: int = 2_000_000
     record_every: int = 50
     check_every: int = 500
     v_lim_factor: float = 20.0
+    grid_density_scale: float = 1.0
 
     def __post_init__(self):
         object.__setattr__(self, "stages", tuple(float(s) for s in self.stages))
@@ -92,9 +99,11 @@ class TestConfig:
         V.check_range("test.seat_aratio", self.seat_aratio, 0.0, 1.0, True, True)
         V.check_range("test.tol_strain", self.tol_strain, 0.0, 0.5, True, True)
         V.check_int("test.n_lim", self.n_lim, lo=1)
+        V.check_int("test.seat_n_lim", self.seat_n_lim, lo=1)
         V.check_int("test.record_every", self.record_every, lo=1)
         V.check_int("test.check_every", self.check_every, lo=1)
         V.check_range("test.v_lim_factor", self.v_lim_factor, lo=0.0, lo_open=True)
+        V.check_range("test.grid_density_scale", self.grid_density_scale, lo=1.0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -154,6 +163,14 @@ def axial_direction(walls) -> int:
 
 
 # -- pure per-member state changes --------------------------------------------------------
+
+def scale_grid_mass(s, factor):
+    """[PROP] the grid balls' mass and inertia times `factor` (the grains keep theirs)."""
+    from jaxdem.bodies import GRID
+    b = s.bodies
+    f = jnp.where(b.group == GRID, factor, 1.0).astype(b.mass.dtype)
+    return s.replace(bodies=b.replace(mass=b.mass * f, inertia=b.inertia * f))
+
 
 def _seat(s, pc, rate, factor):
     """All servos on at P_c, no strain control; the servo speed limit from the platen speed."""
@@ -294,6 +311,8 @@ class Triaxial(PhaseDriver):
             check_wet(first, scene, max(m.suction for m in self.members), test.wet_gap)
         self.progress, self.checkpoint, self.checkpoint_every = progress, checkpoint, checkpoint_every
         batched = n > 1
+        if test.grid_density_scale != 1.0:
+            systems = scale_grid_mass(systems, test.grid_density_scale)
         state = systems if batched else jax.tree_util.tree_map(lambda a: a[0], systems)
         # a schedule of S stages: the Control's schedule leaf takes that shape from the start
         schedule = jnp.zeros(systems.control.schedule.shape[:1] + (len(test.stages),),
@@ -411,7 +430,7 @@ class Triaxial(PhaseDriver):
     def save(self, path):
         from jaxdem.io.hdf5 import save_records, save_tree
         attrs = dict(kind="triaxial-checkpoint", members=[dataclasses.asdict(m) for m in self.members],
-                     **self._position())
+                     unconverged=self._unconverged, **self._position())
         self.sim.save(path, attrs=attrs)
         save_tree(path, self.x0, "x0")
         if self.history:
@@ -426,7 +445,9 @@ class Triaxial(PhaseDriver):
         # keeping them, not a rebuilt list in another order, makes the resumed run bit-exact
         self.sim.systems = load_tree(path, self.sim.systems, "system")
         self.x0 = load_tree(path, self.x0, "x0")
-        self._restore_position(load_attrs(path, "system"))
+        attrs = load_attrs(path, "system")
+        self._restore_position(attrs)
+        self._unconverged.extend(json.loads(attrs.get("unconverged", "[]")))
         self.history = self._load_history(path)
         trace = self._load_group(path, "trace")
         self.traces = [trace] if trace else []
@@ -439,6 +460,18 @@ class Triaxial(PhaseDriver):
 
     def _chunk(self, name):
         return self.test.check_every if name == "seat" else self.test.record_every
+
+    def _limit(self, name):
+        return min(self.test.seat_n_lim, self.test.n_lim) if name == "seat" else self.test.n_lim
+
+    def _accept(self, name, row):
+        """Seating may end unconverged in the average ratio, never off the confinement."""
+        ok = name == "seat" and bool(np.all(row["servo_error"] <= self.test.tol_pressure))
+        if ok and self.progress:
+            print(f"[{self.name}] seating: average ratio {np.max(row['aratio']):.3g} still above "
+                  f"{self.test.seat_aratio} after {self.test.seat_n_lim} steps; loading anyway",
+                  flush=True)
+        return ok
 
     def _failure(self, name, row, path):
         return TriaxialError(f"triaxial phase '{name}' did not converge within n_lim = "
@@ -503,12 +536,20 @@ def analyse(trace, rec, member=0):
 
 # -- running a config ---------------------------------------------------------------------
 
-def test_scene(scene, wet: bool):
+def scene_for_test(scene, wet: bool):
     """The material's scene with the grain-grain hill law wet or dry (the suction branch is
     traced only when some member is wet)."""
     inter = list(scene.interactions)
     inter[0] = dataclasses.replace(inter[0], wet=bool(wet or inter[0].wet))
     return dataclasses.replace(scene, interactions=tuple(inter))
+
+
+def material_regions(mcfg, dtype):
+    """The spheres a material was measured with (packing.regions): those of the nominal
+    vessel, or None for the specimen's own vessel (Triaxial's default)."""
+    if mcfg.packing.regions == "nominal":
+        return vessel_regions(*mcfg.vessel.shape().bounds(), dtype=dtype)
+    return None
 
 
 def prepare_material(cfg: TriaxialConfig, mdir=None, progress=True, resume=False):
@@ -548,12 +589,10 @@ def run_triaxial(cfg: TriaxialConfig, out_dir, progress=True, resume=False, memb
     t_material = time.time() - t0
     members = [default_test_member(cfg.test)] if members is None else list(members)
     wet = any(m.suction > 0 for m in members)
-    scene = test_scene(scene, wet)
+    scene = scene_for_test(scene, wet)
     systems = jax.tree_util.tree_map(lambda a: jnp.stack([a] * len(members)), system)
     ckpt = os.path.join(out_dir, "checkpoint.h5")
-    regions = None
-    if mcfg.packing.regions == "nominal":     # the spheres the material was measured with
-        regions = vessel_regions(*mcfg.vessel.shape().bounds(), dtype=system.dt.dtype)
+    regions = material_regions(mcfg, system.dt.dtype)
     tri = Triaxial(cfg.test, scene, systems, members, progress=progress, checkpoint=ckpt,
                    checkpoint_every=checkpoint_every, name=cfg.name, regions=regions)
     if resume and os.path.exists(ckpt):
@@ -567,6 +606,8 @@ def run_triaxial(cfg: TriaxialConfig, out_dir, progress=True, resume=False, memb
                    result=results[0] if len(results) == 1 else results,
                    material_summary=msum.get("report", msum), phases=tri.phase_log,
                    run_time_s=time.time() - t0, material_time_s=t_material,
+                   genesis_run_time_s=msum.get("run_time_s"),
+                   unconverged_phases=tri._unconverged,
                    test_time_s=time.time() - t0 - t_material, rebuilds=tri.sim.rebuilds,
                    precision=mcfg.precision)
     save_results(os.path.join(out_dir, "results.h5"), tri, summary)
