@@ -50,8 +50,9 @@ def case(name, fric_ca, out):
     with open(os.path.join(tdir, "summary.json")) as fh:
         s = json.load(fh)
     r = s["result"]
-    return dict(porosity=r["porosity"], mr=r["resilient_modulus_Pa"], genesis_s=g["run_time_s"],
-                test_s=s["test_time_s"])
+    return dict(porosity=r["porosity"], mr=r["resilient_modulus_Pa"],
+                slope=r["resilient_modulus_slope_Pa"], q=r["deviator_at_peak_Pa"],
+                genesis_s=g["run_time_s"], test_s=s["test_time_s"])
 
 
 def main():
@@ -64,30 +65,33 @@ def main():
     for n, rs in rows.items():
         for mu, r in zip(args.fric_ca, rs):
             print(n, mu, r, flush=True)
-    ng = np.array([r["porosity"] for r in rows["ag_ss20"]])
-    mg = np.array([r["mr"] for r in rows["ag_ss20"]])
-    nn = np.array([r["porosity"] for r in rows["ag"]])
-    mn = np.array([r["mr"] for r in rows["ag"]])
-    gf = gain_factor(ng, mg, nn, mn)
+    col = lambda n, k: np.array([r[k] for r in rows[n]])
+    ng, nn = col("ag_ss20", "porosity"), col("ag", "porosity")
+    gf = gain_factor(ng, col("ag_ss20", "mr"), nn, col("ag", "mr"))
+    gs = gain_factor(ng, col("ag_ss20", "slope"), nn, col("ag", "slope"))
     lo, hi = max(ng.min(), nn.min()), min(ng.max(), nn.max())
     grid = np.linspace(lo, hi, 3) if hi > lo else np.array([gf.at])
-    curve = gain_factor_curve(ng, mg, nn, mn, grid)
+    curve = gain_factor_curve(ng, col("ag_ss20", "mr"), nn, col("ag", "mr"), grid)
+    curve_s = gain_factor_curve(ng, col("ag_ss20", "slope"), nn, col("ag", "slope"), grid)
     meta = run_meta(t0, load0)
     lines = ["# Gain factor of the AG example at equal porosity (memo Fig. 47 method)", "",
              run_header(meta), "",
              f"`python benchmarks/gain_factor_ag.py --fric-ca {' '.join(f'{m:g}' for m in args.fric_ca)}`:"
              " AG and AG_SS20 packed with each μ_CA, each tested dry (1 MPa, cycle at 1 %, 0.5 /s; "
              "AG_SS20 tests with grid masses ×100). MR is the wall-based secant to zero deviator.", "",
-             "| μ_CA | AG porosity | AG MR (MPa) | AG_SS20 porosity | AG_SS20 MR (MPa) | genesis AG / AG_SS20 (s) |",
-             "|---:|---:|---:|---:|---:|---:|"]
+             "| μ_CA | AG porosity | AG MR secant / slope (MPa) | AG σ_d at 1 % (MPa) | AG_SS20 porosity | "
+             "AG_SS20 MR secant / slope (MPa) | AG_SS20 σ_d at 1 % (MPa) | genesis AG / AG_SS20 (s) |",
+             "|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for mu, a, b in zip(args.fric_ca, rows["ag"], rows["ag_ss20"]):
-        lines.append(f"| {mu:g} | {a['porosity']:.4f} | {a['mr'] / 1e6:.1f} | {b['porosity']:.4f} | "
-                     f"{b['mr'] / 1e6:.1f} | {a['genesis_s']:.0f} / {b['genesis_s']:.0f} |")
-    lines += ["", f"Least-squares lines MR(n) through each set; gain factor at the midpoint of the "
-              f"common porosity range (n = {gf.at:.4f}): **{gf.ratio:.3f}**"
-              + (" (extrapolated: the ranges do not overlap)" if gf.extrapolated else "") + ".", "",
-              "| porosity | gain factor |", "|---:|---:|"]
-    lines += [f"| {n:.4f} | {g:.3f} |" for n, g in zip(grid, curve)]
+        lines.append(f"| {mu:g} | {a['porosity']:.4f} | {a['mr'] / 1e6:.1f} / {a['slope'] / 1e6:.1f} | "
+                     f"{a['q'] / 1e6:.3f} | {b['porosity']:.4f} | {b['mr'] / 1e6:.1f} / {b['slope'] / 1e6:.1f} | "
+                     f"{b['q'] / 1e6:.3f} | {a['genesis_s']:.0f} / {b['genesis_s']:.0f} |")
+    flag = lambda g: " (extrapolated: the ranges do not overlap)" if g.extrapolated else ""
+    lines += ["", "Least-squares lines MR(n) through each set; the gain factor at the midpoint of the "
+              f"common porosity range (n = {gf.at:.4f}): **{gf.ratio:.3f}** from the secant"
+              f"{flag(gf)}, **{gs.ratio:.3f}** from the slope{flag(gs)}.", "",
+              "| porosity | gain factor (secant) | gain factor (slope) |", "|---:|---:|---:|"]
+    lines += [f"| {n:.4f} | {g:.3f} | {h:.3f} |" for n, g, h in zip(grid, curve, curve_s)]
     lines += ["", "memo §3.1: the grid has a negligible effect on the MR of this simple system."]
     with open(os.path.join(HERE, "results", "gain_factor_ag.md"), "w") as fh:
         fh.write("\n".join(lines) + "\n")
