@@ -10,13 +10,14 @@ def run_header(meta):
             f"(other jobs shared the 2 cores when above ~1); total script time {meta['total_s']:.0f} s. ")
 
 
-def specimen(path, n=1):
+def specimen(path, n=1, cfg=None):
     """(scene, systems, material cfg, regions) of a saved material: n stacked copies of its
-    System and the measurement spheres it was measured with."""
+    System and the measurement spheres it was measured with. cfg: the material config, if
+    not the one stored in the file."""
     import jax
     import jax.numpy as jnp
     from jaxdem.procedures.genesis import load_material
     from jaxdem.procedures.triaxial import material_regions
-    scene, system, mcfg, _ = load_material(path)
+    scene, system, mcfg, _ = load_material(path, cfg)
     systems = jax.tree_util.tree_map(lambda a: jnp.stack([a] * n), system)
     return scene, systems, mcfg, material_regions(mcfg, system.dt.dtype)

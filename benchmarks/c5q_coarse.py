@@ -58,7 +58,9 @@ def main():
     if args.moist:
         members.append(T.TestMember(wet.test.confinement, wet.test.suction, wet.test.strain_rate,
                                     wet.test.cycle_strain))
-    scene, systems, mcfg, regions = specimen(os.path.join(mdir, "material.h5"), len(members))
+    # the config as modified here (materials made before the fix of material_to_dict stored
+    # the unmodified TOML, so it is passed rather than read back)
+    scene, systems, mcfg, regions = specimen(os.path.join(mdir, "material.h5"), len(members), mcfg)
     system = jax.tree_util.tree_map(lambda a: a[0], systems)
     t2 = time.perf_counter()
     tri = T.Triaxial(test, T.scene_for_test(scene, args.moist), systems, members, name=mcfg.name,

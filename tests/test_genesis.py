@@ -392,3 +392,17 @@ def test_cli_genesis_writes_material_summary_and_figures(tmp_path, capsys):
     bad.write_text(SMALL_TOML.replace("pressure = 2.0e5", "pressure = -1.0"))
     assert main(["genesis", str(bad), "--out", str(tmp_path / "bad")]) == 2
     assert "packing.pressure" in capsys.readouterr().err
+
+
+def test_a_config_changed_in_code_is_stored_as_it_ran(tmp_path):
+    """The config stored with a material comes from the config's fields, so a change made in
+    code (with_packing, dataclasses.replace) is what load_material reads back, not the stale
+    TOML text; the round trip material_to_dict -> material_from_dict is the identity."""
+    cfg = small_config()
+    changed = G.with_packing(dataclasses.replace(
+        cfg, grading=dataclasses.replace(cfg.grading, multiplier=1.1)), fric_ca=0.3, seed=7)
+    back = G.material_from_dict(G.material_to_dict(changed), changed.base_dir, changed.source)
+    assert back == changed
+    binned = dataclasses.replace(cfg, grading=G.Grading(kind="binned", bins=((0.01, 0.012, 0.4),
+                                                                          (0.012, 0.02, 0.6))))
+    assert G.material_from_dict(G.material_to_dict(binned), binned.base_dir, binned.source) == binned

@@ -17,10 +17,8 @@ import pytest
 
 from jaxdem import validation as V
 from jaxdem.bodies import box_walls, make_spheres
-from jaxdem.bodies.vessel import direction_lengths
 from jaxdem.contacts.hill import WET
 from jaxdem.dynamics.control import control_strain, make_control
-from jaxdem.dynamics.forces import pair_geometry
 from jaxdem.dynamics.step import make_step
 from jaxdem.procedures import genesis as G
 from jaxdem.procedures import triaxial as T

@@ -180,7 +180,6 @@ class MaterialConfig:
     safety: float = 0.8                  # timestep safety factor [PROP, physics.md §5.2]
     source: str = ""                     # the TOML text the config came from
     base_dir: str = "."                  # where relative paths in it resolve
-    raw_json: str = ""                   # the config as parsed (JSON), stored with materials
 
     def __post_init__(self):
         V.check_choice("precision", self.precision, ("float32", "float64"))
@@ -222,13 +221,27 @@ def material_from_dict(raw, base_dir=".", source="") -> MaterialConfig:
         packing=V.dataclass_from_dict(PackingConfig, m.get("packing", {}), "material.packing"),
         grid=grid_path, grid_variant=grid_variant, precision=m.get("precision", "float64"),
         skin=float(m.get("skin", 0.0)), safety=float(m.get("safety", 0.8)), source=source,
-        base_dir=os.path.abspath(base_dir), raw_json=json.dumps(raw))
+        base_dir=os.path.abspath(base_dir))
 
 
 def load_material_config(path) -> MaterialConfig:
     with open(path, "rb") as fh:
         text = fh.read().decode()
     return material_from_dict(tomllib.loads(text), os.path.dirname(os.path.abspath(path)), text)
+
+
+def material_to_dict(cfg: MaterialConfig) -> dict:
+    """The config as a TOML-like mapping, from its fields (not the text it was read from), so
+    a config changed in code (`with_packing`, `dataclasses.replace`) is stored as it ran;
+    `material_from_dict` reads it back."""
+    grading = {k: v for k, v in dataclasses.asdict(cfg.grading).items()
+               if v is not None and not (k == "bins" and not v)}
+    m = dict(name=cfg.name, precision=cfg.precision, skin=cfg.skin, safety=cfg.safety,
+             grains=dataclasses.asdict(cfg.grains), grading=grading,
+             vessel=dataclasses.asdict(cfg.vessel), packing=dataclasses.asdict(cfg.packing))
+    if cfg.grid is not None:
+        m["grid"] = dict(config=cfg.grid, **({"variant": cfg.grid_variant} if cfg.grid_variant else {}))
+    return {"material": m}
 
 
 def with_packing(cfg: MaterialConfig, **kw) -> MaterialConfig:
@@ -616,7 +629,7 @@ class Genesis(PhaseDriver):
     def save(self, path):
         from jaxdem.io.hdf5 import save_records
         attrs = dict(kind="genesis-checkpoint", config_toml=self.cfg.source,
-                     config_json=self.cfg.raw_json, deleted=[int(v) for v in self.deleted],
+                     config_json=json.dumps(material_to_dict(self.cfg)), deleted=[int(v) for v in self.deleted],
                      members=[dataclasses.asdict(m) for m in self.members], **self._position())
         self.sim.save(path, attrs=attrs)
         if self.history:
@@ -705,7 +718,7 @@ def save_material(path, gen: Genesis, member=0, summary=None):
     from jaxdem.io.hdf5 import save_records, save_tree
     s = member_system(gen.sim.systems, member)
     attrs = dict(kind="material", name=gen.cfg.name, config_toml=gen.cfg.source,
-                 config_dir=gen.cfg.base_dir, config_json=gen.cfg.raw_json,
+                 config_dir=gen.cfg.base_dir, config_json=json.dumps(material_to_dict(gen.cfg)),
                  member=dataclasses.asdict(gen.members[member]),
                  scene=repr(gen.scene), summary=summary or {})
     save_tree(path, s, "system", attrs=attrs, mode="w")

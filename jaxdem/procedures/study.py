@@ -21,7 +21,6 @@ import os
 import time
 import tomllib
 
-import numpy as np
 
 from jaxdem import validation as V
 from jaxdem.measure.response import gain_factor

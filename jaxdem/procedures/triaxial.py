@@ -27,7 +27,7 @@ import os
 import time
 import tomllib
 from functools import lru_cache
-from typing import Optional, Tuple
+from typing import Tuple
 
 import jax
 import jax.numpy as jnp
