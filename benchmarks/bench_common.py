@@ -16,8 +16,7 @@ def specimen(path, n=1, cfg=None):
     not the one stored in the file."""
     import jax
     import jax.numpy as jnp
-    from jaxdem.procedures.genesis import load_material
-    from jaxdem.procedures.triaxial import material_regions
+    from jaxdem.procedures.genesis import load_material, material_regions
     scene, system, mcfg, _ = load_material(path, cfg)
     systems = jax.tree_util.tree_map(lambda a: jnp.stack([a] * n), system)
-    return scene, systems, mcfg, material_regions(mcfg, system.dt.dtype)
+    return scene, systems, mcfg, material_regions(mcfg, system.walls)

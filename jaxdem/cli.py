@@ -81,25 +81,27 @@ def cmd_genesis(args):
     return 0
 
 
-def _precision(name):
+def _material_precision(path):
+    """Set jax's precision to that of a material config (TOML) or a saved material (.h5)."""
     import jax
+    if path.endswith(".toml"):
+        from jaxdem.procedures.genesis import load_material_config
+        name = load_material_config(path).precision
+    else:
+        from jaxdem.io.hdf5 import load_attrs
+        raw = json.loads(load_attrs(path, "system")["config_json"])
+        name = raw.get("material", raw).get("precision", "float64")
     jax.config.update("jax_enable_x64", name == "float64")
 
 
 def cmd_triaxial(args):
     import dataclasses
-    from jaxdem.procedures.genesis import load_material_config
     from jaxdem.procedures.triaxial import TriaxialError, load_triaxial_config, run_triaxial
     from jaxdem.simulate import ConvergenceError
     cfg = load_triaxial_config(args.config)
     if args.material:
         cfg = dataclasses.replace(cfg, material=os.path.abspath(args.material), base_dir=".")
-    if cfg.material_path.endswith(".toml"):
-        _precision(load_material_config(cfg.material_path).precision)
-    else:
-        from jaxdem.io.hdf5 import load_attrs
-        raw = json.loads(load_attrs(cfg.material_path, "system")["config_json"])
-        _precision(raw.get("material", raw).get("precision", "float64"))
+    _material_precision(cfg.material_path)
     try:
         summary, _ = run_triaxial(cfg, args.out, progress=True, resume=args.resume)
     except (TriaxialError, ConvergenceError) as exc:
@@ -116,14 +118,11 @@ def cmd_triaxial(args):
 
 
 def cmd_study(args):
-    from jaxdem.procedures.genesis import load_material_config
     from jaxdem.procedures.study import load_study_config, run_study, summary_table
     from jaxdem.procedures.triaxial import TriaxialError, load_triaxial_config
     from jaxdem.simulate import ConvergenceError
     cfg = load_study_config(args.config)
-    first = load_triaxial_config(cfg.cases[0])
-    _precision(load_material_config(first.material_path).precision
-               if first.material_path.endswith(".toml") else "float64")
+    _material_precision(load_triaxial_config(cfg.cases[0]).material_path)
     try:
         summary = run_study(cfg, args.out, progress=True, fresh=args.fresh)
     except (TriaxialError, ConvergenceError) as exc:

@@ -53,19 +53,24 @@ def dry_run(material):
 
 # -- strain-controlled platens ----------------------------------------------------------------
 
-def test_strain_control_lands_on_the_target_and_holds():
-    """A wall pair under strain control moves at most at 1/2 rate L0 per wall, lands on the
-    target strain to rounding (1e-12: the last step's velocity is the exact remainder) and
-    then stays; the other directions are untouched."""
+def _platens_on_z(**control):
+    """One free ball in a 0.1 m box whose z walls are strain-controlled at 10 /s (the other
+    control fields as given); fixed dt = 1e-5 s. (system, jitted step)."""
     b = make_spheres(np.zeros((1, 3)), [0.005], density=2650.0, young=29e9, poisson=0.15)
     walls = box_walls(np.full(3, -0.05), np.full(3, 0.05), emod=5e8)
     sc = Scene((PairInteraction("gg", "hill"),), (-0.1,) * 3, (0.1,) * 3, skin=1e-3,
                timestep=TimestepPolicy("fixed"), servo=True)
-    c = make_control(walls, target=1.0, active=False)
-    c = c.replace(strain_on=jnp.array([False, False, True]), strain_target=jnp.array([0, 0, -0.01]),
-                  rate=jnp.asarray(10.0))
+    c = make_control(walls, target=1.0, active=False).replace(
+        strain_on=jnp.array([False, False, True]), rate=jnp.asarray(10.0), **control)
     s = make_system(sc, b, walls, (hill_params(),), dt=1e-5, control=c)
-    step = jax.jit(lambda s: make_step(sc)(s)[0])
+    return s, jax.jit(lambda s: make_step(sc)(s)[0])
+
+
+def test_strain_control_lands_on_the_target_and_holds():
+    """A wall pair under strain control moves at most at 1/2 rate L0 per wall, lands on the
+    target strain to rounding (1e-12: the last step's velocity is the exact remainder) and
+    then stays; the other directions are untouched."""
+    s, step = _platens_on_z(strain_target=jnp.array([0, 0, -0.01]))
     speeds, strains = [], []
     for _ in range(150):        # 0.01 strain at 10 /s = 1e-3 s = 100 steps, then hold
         s = step(s)
@@ -82,16 +87,8 @@ def test_strain_control_lands_on_the_target_and_holds():
 def test_a_schedule_of_targets_advances_on_the_device():
     """Targets (-1 %, -0.5 %): the second applies from the step after the first lands; the
     landing step is labelled with the stage it ran in; the last target holds."""
-    b = make_spheres(np.zeros((1, 3)), [0.005], density=2650.0, young=29e9, poisson=0.15)
-    walls = box_walls(np.full(3, -0.05), np.full(3, 0.05), emod=5e8)
-    sc = Scene((PairInteraction("gg", "hill"),), (-0.1,) * 3, (0.1,) * 3, skin=1e-3,
-               timestep=TimestepPolicy("fixed"), servo=True)
-    c = make_control(walls, target=1.0, active=False)
-    c = c.replace(strain_on=jnp.array([False, False, True]), strain_target=jnp.array([0, 0, -0.01]),
-                  rate=jnp.asarray(10.0), schedule=jnp.array([-0.01, -0.005]),
-                  strain_tol=jnp.asarray(1e-9))
-    s = make_system(sc, b, walls, (hill_params(),), dt=1e-5, control=c)
-    step = jax.jit(lambda s: make_step(sc)(s)[0])
+    s, step = _platens_on_z(strain_target=jnp.array([0, 0, -0.01]),
+                            schedule=jnp.array([-0.01, -0.005]), strain_tol=jnp.asarray(1e-9))
     rows = []
     for _ in range(200):
         s = step(s)

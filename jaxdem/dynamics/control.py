@@ -87,8 +87,7 @@ def servo_update(control: Control, walls, dt, step):
     L0 = control.length0
     lengths = direction_lengths(walls)
     # the stage the step just ran in; on landing, the next target of the schedule
-    landed = jnp.all(jnp.where(control.strain_on, jnp.abs(lengths / L0 - 1.0 - control.strain_target)
-                               <= control.strain_tol, True)) & jnp.any(control.strain_on)
+    landed = strain_landed(control, walls) & jnp.any(control.strain_on)
     last = control.schedule.shape[0] - 1
     advance = landed & (control.stage < last)
     stage = jnp.where(advance, control.stage + 1, control.stage)
@@ -131,10 +130,19 @@ def apply_controls(system):
                           energy=e.replace(damping=e.damping + removed))
 
 
-def control_strain(system):
+def direction_strain(control, walls):
     """(D,) engineering strain of each direction from its reference length (tension +)."""
-    c = system.control
-    return direction_lengths(system.walls) / c.length0 - 1.0
+    return direction_lengths(walls) / control.length0 - 1.0
+
+
+def control_strain(system):
+    return direction_strain(system.control, system.walls)
+
+
+def strain_landed(control, walls):
+    """Every strain-controlled direction within strain_tol of its target (True if none)."""
+    err = jnp.abs(direction_strain(control, walls) - control.strain_target)
+    return jnp.all(jnp.where(control.strain_on, err <= control.strain_tol, True))
 
 
 def servo_error(system):

@@ -17,20 +17,19 @@ import numpy as np
 
 
 class PhaseDriver:
-    """Subclasses set `self.sim`, `self.checkpoint`, `self.checkpoint_every`, `self.history`,
-    `self.phase_log`, `self.phase`, `self.entered`, `self.phase_start`, `self.t0`, and define
+    """Subclasses set `self.sim`, `self.checkpoint`, `self.checkpoint_every`, call
+    `_start_phases()`, and define
     `phases`, `_enter(name)`, `_criterion(name)` (a host function giving one bool per member,
     or None for a phase with nothing to run), `_chunk(name)`, `n_lim`, `_record()`,
     `_say(row, name, force)`, `_failure(name, row, path)` (the exception to raise) and
     `save(path)`. Optional hooks: `_advance(n)`, `_leave(name)`."""
 
-    _rebuilds0 = 0
-
-    @property
-    def _unconverged(self):
-        if "_unconv" not in self.__dict__:
-            self._unconv = []
-        return self._unconv
+    def _start_phases(self):
+        """The loop's own state, at the first phase with nothing recorded."""
+        self.history, self.phase_log, self._unconverged = [], [], []
+        self.phase, self.entered, self.phase_start = 0, False, 0
+        self._rebuilds0 = 0
+        self.t0 = time.time()
 
     @property
     def _step(self):

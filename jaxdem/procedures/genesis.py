@@ -366,6 +366,16 @@ def _bodies(cfg, grid, x, r, dtype):
                         fixed=fixed, dtype=dtype)
 
 
+def material_regions(cfg: MaterialConfig, walls):
+    """The measurement spheres of a material (packing.regions): from the nominal vessel of
+    the config, or from the vessel as these (one specimen's) walls now stand."""
+    if cfg.packing.regions == "nominal":
+        lo, hi = cfg.vessel.shape().bounds()
+    else:
+        lo, hi = vessel_bounds(walls)
+    return vessel_regions(lo, hi, dtype=_dtype(cfg))
+
+
 # -- criteria (pure System -> bool; cached so each compiles once) ---------------------------
 
 def max_overlap_ratio(system):
@@ -579,25 +589,16 @@ class Genesis(PhaseDriver):
             systems = load_tree(state, systems, "system")
         self.sim = _simulation(self.scene, systems, cfg)
         self.monitor = _monitor(self.scene)
-        self.history = []
-        self.phase_log = []
-        self.phase, self.entered, self.phase_start = 0, False, 0
         self.deleted = np.zeros(len(self.members), int)
-        self._rebuilds0 = 0
-        self.t0 = time.time()
+        self._start_phases()
 
     @property
     def phases(self):
         return tuple(p for p in PHASES if p != "embed" or self.grid is not None)
 
     def member_regions(self, k=0):
-        """The measurement spheres of member k (packing.regions): from its vessel as the
-        walls now stand, or from the nominal vessel."""
-        if self.cfg.packing.regions == "nominal":
-            lo, hi = self.cfg.vessel.shape().bounds()
-        else:
-            lo, hi = vessel_bounds(member_system(self.sim.systems, k).walls)
-        return vessel_regions(lo, hi, dtype=_dtype(self.cfg))
+        """The measurement spheres of member k (packing.regions)."""
+        return material_regions(self.cfg, member_system(self.sim.systems, k).walls)
 
     @property
     def regions(self):

@@ -37,7 +37,7 @@ from jaxdem import validation as V
 from jaxdem.contacts.hill import WET
 from jaxdem.bodies.vessel import (BOX, direction_lengths, n_directions, stress_invariants,
                                   vessel_kind, vessel_volume, wall_stress)
-from jaxdem.dynamics.control import control_strain, servo_error
+from jaxdem.dynamics.control import control_strain, servo_error, strain_landed
 from jaxdem.dynamics.forces import contact_forces
 from jaxdem.dynamics.step import average_ratio
 from jaxdem.measure import measure_regions, vessel_regions
@@ -210,9 +210,7 @@ def seat_criterion(tol_pressure, aratio):
 def finished(s):
     """The last stage of the schedule has landed."""
     c = s.control
-    err = jnp.abs(control_strain(s) - c.strain_target)
-    landed = jnp.all(jnp.where(c.strain_on, err <= c.strain_tol, True))
-    return (c.stage == c.schedule.shape[0] - 1) & landed
+    return (c.stage == c.schedule.shape[0] - 1) & strain_landed(c, s.walls)
 
 
 def record_stage(s):
@@ -226,8 +224,7 @@ def wall_response(s):
     (physics.md §7: eps_v = eps_a + 2 eps_r)."""
     sa, sr, _, sd = stress_invariants(wall_stress(s.walls))
     eps = control_strain(s)
-    ax = n_directions(s.walls) - 1
-    eps_a = eps[ax]
+    eps_a = eps[axial_direction(s.walls)]
     eps_r = 0.5 * (eps[0] + eps[1]) if vessel_kind(s.walls) == BOX else eps[0]
     return dict(sigma_a=sa, sigma_r=sr, sigma_d=sd, eps_a=eps_a, eps_r=eps_r,
                 eps_v=eps_a + 2.0 * eps_r)
@@ -306,8 +303,8 @@ class Triaxial(PhaseDriver):
             V.check_nonnegative(f"member {k}: suction", m.suction)
             V.check_range(f"member {k}: strain_rate", m.strain_rate, lo=0.0, lo_open=True)
             V.check_range(f"member {k}: cycle_strain", m.cycle_strain, 0.0, 0.2, lo_open=True)
+        first = jax.tree_util.tree_map(lambda a: a[0], systems)
         if any(m.suction > 0 for m in self.members):
-            first = jax.tree_util.tree_map(lambda a: a[0], systems)
             check_wet(first, scene, max(m.suction for m in self.members), test.wet_gap)
         self.progress, self.checkpoint, self.checkpoint_every = progress, checkpoint, checkpoint_every
         batched = n > 1
@@ -324,14 +321,13 @@ class Triaxial(PhaseDriver):
                               capacity_multiplier=capacity, pair_multiplier=pair_capacity)
         if scene.wet:
             self.sim.rebuild()       # a wet scene's lists reach the rupture distance
-        self.axis = axial_direction(jax.tree_util.tree_map(lambda a: a[0], systems).walls)
+        self.axis = axial_direction(first.walls)
         self.regions = self._regions() if regions is None else jax.tree_util.tree_map(
             lambda a: jnp.stack([a] * n), regions)
         self.x0 = self.sim.systems.bodies.position
         self.monitor = _monitor(scene)
-        self.history, self.traces, self.phase_log = [], [], []
-        self.phase, self.entered, self.phase_start = 0, False, 0
-        self.t0 = time.time()
+        self.traces = []
+        self._start_phases()
 
     phases = PHASES
 
@@ -357,12 +353,11 @@ class Triaxial(PhaseDriver):
 
     def path_done(self, member=0):
         """Fraction of the loading schedule's strain path (sum of |stage increments|) done."""
-        c = jax.tree_util.tree_map(lambda a: np.asarray(a)[member], self.sim.systems.control)
-        sched = np.asarray(c.schedule)
+        s = jax.tree_util.tree_map(lambda a: a[member], self.sim.systems)
+        sched = np.asarray(s.control.schedule)
         steps = np.abs(np.diff(np.concatenate([[0.0], sched])))
-        k = int(c.stage)
-        eps = float(np.asarray(direction_lengths(jax.tree_util.tree_map(
-            lambda a: np.asarray(a)[member], self.sim.systems.walls)))[self.axis] / c.length0[self.axis] - 1)
+        k = int(s.control.stage)
+        eps = float(control_strain(s)[self.axis])
         start = 0.0 if k == 0 else sched[k - 1]
         part = min(abs(eps - start), steps[k])
         return float((steps[:k].sum() + part) / steps.sum())
@@ -509,7 +504,7 @@ def analyse(trace, rec, member=0):
     window = max(5, 2 * (len(e_load) // 100) + 1)       # ~2 % of the branch, odd
     dil = dilation_onset(e_load, v_load, window=window)
     ron = r["stage"] >= 0
-    rload, runload = cycle_branches(r["stage"][ron])
+    _, runload = cycle_branches(r["stage"][ron])
     ms, me = r["meas_stress"][ron], r["meas_strain"][ron]
     q_meas = -(ms[:, 2, 2] - 0.5 * (ms[:, 0, 0] + ms[:, 1, 1]))
     mr_meas = resilient_modulus(*to_zero_deviator(-me[runload, 2, 2], q_meas[runload]))
@@ -542,14 +537,6 @@ def scene_for_test(scene, wet: bool):
     inter = list(scene.interactions)
     inter[0] = dataclasses.replace(inter[0], wet=bool(wet or inter[0].wet))
     return dataclasses.replace(scene, interactions=tuple(inter))
-
-
-def material_regions(mcfg, dtype):
-    """The spheres a material was measured with (packing.regions): those of the nominal
-    vessel, or None for the specimen's own vessel (Triaxial's default)."""
-    if mcfg.packing.regions == "nominal":
-        return vessel_regions(*mcfg.vessel.shape().bounds(), dtype=dtype)
-    return None
 
 
 def prepare_material(cfg: TriaxialConfig, mdir=None, progress=True, resume=False):
@@ -592,7 +579,8 @@ def run_triaxial(cfg: TriaxialConfig, out_dir, progress=True, resume=False, memb
     scene = scene_for_test(scene, wet)
     systems = jax.tree_util.tree_map(lambda a: jnp.stack([a] * len(members)), system)
     ckpt = os.path.join(out_dir, "checkpoint.h5")
-    regions = material_regions(mcfg, system.dt.dtype)
+    from jaxdem.procedures.genesis import material_regions
+    regions = material_regions(mcfg, system.walls)    # the spheres the material was measured with
     tri = Triaxial(cfg.test, scene, systems, members, progress=progress, checkpoint=ckpt,
                    checkpoint_every=checkpoint_every, name=cfg.name, regions=regions)
     if resume and os.path.exists(ckpt):
