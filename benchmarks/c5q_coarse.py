@@ -1,6 +1,6 @@
 """The C5Q example (memo §3.2) at a coarser resolution that this CPU can run.
 
-    python benchmarks/c5q_coarse.py [--multiplier 2.0] [--out runs/c5q_coarse] [--moist]
+    python benchmarks/c5q_coarse.py [--multiplier 2.0] [--out runs/c5q_coarse] [--dry-only]
 
 configs/materials/c5q.toml holds about 41,000 grains (the Class 5Q proxy grading in a
 230 x 230 x 240 mm cuboid): beyond a 2-core CPU. Here every grain diameter is multiplied by
@@ -9,15 +9,16 @@ assembly at a given stress is scale-free (contact strain (sigma/E)^(2/3) does no
 the size) and so is the suction force against the contact forces (psi pi r^2 against
 sigma d^2), so the wetting gap is scaled with the grains too; the grid is not (its 39 mm
 apertures against grains up to 46 mm), so C5Q_SS20 is not run. 150 kPa confinement, one
-cycle at 0.02 %. By default only the dry test runs: the wet pair list reaches the rupture
-distance of the largest grains (cutoff 4 r_max = 91 mm here), and with --moist (the dry and
-the 30 kPa test as one vmapped batch) it outgrew this machine's 24 GB. Writes
-benchmarks/results/c5q_coarse.md.
+cycle at 0.02 %; the dry and the 30 kPa test run as one vmapped batch. (Before wet lists
+kept their bridges by identity, a wet list searched out to the rupture distance of the
+largest grains, 4 r_max = 91 mm here, and this batch outgrew the machine's 24 GB.) Writes
+benchmarks/results/c5q_coarse.md with the peak memory of the process.
 """
 import argparse
 import dataclasses
 import json
 import os
+import resource
 import sys
 import time
 
@@ -40,7 +41,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--multiplier", type=float, default=2.0)
     ap.add_argument("--out", default=os.path.join(ROOT, "runs", "c5q_coarse"))
-    ap.add_argument("--moist", action="store_true", help="also the 30 kPa test (memory!)")
+    ap.add_argument("--dry-only", action="store_true", help="skip the 30 kPa test")
     args = ap.parse_args()
     t0, load0 = time.perf_counter(), "%.1f" % os.getloadavg()[0]
     dry = T.load_triaxial_config(os.path.join(ROOT, "configs", "triaxial", "c5q_dry.toml"))
@@ -55,7 +56,8 @@ def main():
         t_gen = json.load(fh)["run_time_s"]
     test = dataclasses.replace(wet.test, wet_gap=wet.test.wet_gap * args.multiplier)
     members = [T.TestMember(dry.test.confinement, 0.0, dry.test.strain_rate, dry.test.cycle_strain)]
-    if args.moist:
+    moist = not args.dry_only
+    if moist:
         members.append(T.TestMember(wet.test.confinement, wet.test.suction, wet.test.strain_rate,
                                     wet.test.cycle_strain))
     # the config as modified here (materials made before the fix of material_to_dict stored
@@ -63,7 +65,7 @@ def main():
     scene, systems, mcfg, regions = specimen(os.path.join(mdir, "material.h5"), len(members), mcfg)
     system = jax.tree_util.tree_map(lambda a: a[0], systems)
     t2 = time.perf_counter()
-    tri = T.Triaxial(test, T.scene_for_test(scene, args.moist), systems, members, name=mcfg.name,
+    tri = T.Triaxial(test, T.scene_for_test(scene, moist), systems, members, name=mcfg.name,
                      regions=regions).run()
     t_test = time.perf_counter() - t2
     res = [T.analyse(tri.trace(), tri.records(), k) for k in range(len(members))]
@@ -73,15 +75,15 @@ def main():
              f"`python benchmarks/c5q_coarse.py --multiplier {args.multiplier:g}`: configs/materials/"
              f"c5q.toml with every diameter ×{args.multiplier:g} ({n} grains instead of about "
              f"41,000), wetting gap ×{args.multiplier:g} ({test.wet_gap * 1e3:.0f} mm). Genesis "
-             f"{t_gen:.0f} s, test(s) {t_test:.0f} s on "
-             "this CPU. The moist case is not run (see the script's docstring: memory).", "",
+             f"{t_gen:.0f} s, {len(members)} test(s) as one batch {t_test:.0f} s on this CPU; peak "
+             f"memory of the process {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20:.1f} GB.", "",
              "| case | porosity | MR secant (MPa) | MR slope (MPa) | MR measured (MPa) | σ_d at 0.02 % (kPa) "
              "| wet bridges | memo MR (MPa) | memo porosity |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
-    for name, r, memo in zip(("dry", "moist 30 kPa"), res, ("≈332", "≈386")):
+    for name, r, memo, n_memo in zip(("dry", "moist 30 kPa"), res, ("≈332", "≈386"), ("0.284", "0.290")):
         lines.append(f"| C5Q ×{args.multiplier:g} {name} | {r['porosity']:.4f} | "
                      f"{r['resilient_modulus_Pa'] / 1e6:.0f} | {r['resilient_modulus_slope_Pa'] / 1e6:.0f} | "
                      f"{r['resilient_modulus_measured_Pa'] / 1e6:.0f} | {r['deviator_at_peak_Pa'] / 1e3:.1f} | "
-                     f"{r['wet_bridges_start']} | {memo} | 0.284 |")
+                     f"{r['wet_bridges_start']} | {memo} | {n_memo} |")
     lines += ["", "Not the memo's material: a coarser specimen of the same grading shape. The grading, "
               "vessel and friction of C5Q are not tabulated in the memo (physics.md §9.6: the "
               "grading is the fistPkg Class5 proxy [PROP])."]

@@ -191,16 +191,14 @@ def linear_params(emod, krat=0.0, fric=0.0, dtype=jnp.float64) -> LinearParams:
     return LinearParams(a(emod), a(krat), a(fric))
 
 
-def interaction_cutoff(inter: PairInteraction, bodies: Spheres, params) -> float:
-    """Largest centre distance at which a pair of this interaction can interact."""
+def interaction_cutoff(inter: PairInteraction, bodies: Spheres) -> float:
+    """Largest centre distance at which a pair of this interaction can come into contact."""
     r = np.asarray(bodies.radius)
     g = np.asarray(bodies.group)
     ra = r[g == inter.groups[0]].max(initial=0.0)
     rb = r[g == inter.groups[1]].max(initial=0.0)
-    cut = ra + rb
-    if inter.wet:  # a bridge holds out to g_r = c_r * min(R1, R2) <= c_r * min(ra, rb)
-        cut += float(np.max(np.asarray(params.rupture))) * min(ra, rb)
-    return float(cut)
+    # wet bridges reach further, but the list keeps them by identity (neighbors/pairs.py)
+    return float(ra + rb)
 
 
 def check_system_inputs(scene: Scene, bodies: Spheres, walls: Walls, params):

@@ -22,6 +22,7 @@ from jaxdem.dynamics.integrate import advance_motion
 from jaxdem.dynamics.step import (OK, STATUS_TEXT, TOO_FAST, make_step, restart,
                                   stability_status, velocity_kick)
 from jaxdem.contacts.geometry import PairHistory
+from jaxdem.contacts.hill import WET
 from jaxdem.neighbors.pairs import PairFinder, PairList, remap_history
 from jaxdem.scene import interaction_cutoff
 
@@ -111,15 +112,15 @@ def _remapper(n_bodies):
 _FINDERS = {}
 
 
-def _finder(lo, hi, cut, skin, group, groups, multiplier, exclude, n, extra, pair_multiplier=None):
+def _finder(lo, hi, cut, skin, group, groups, multiplier, exclude, n, pair_multiplier=None):
     """A PairFinder for these settings, its compiled rebuild shared with earlier Simulations
     of the same scene (building one costs seconds of compilation); the capacity is own."""
     key = (tuple(lo), tuple(hi), cut, skin, None if group is None else group.tobytes(),
-           tuple(groups), multiplier, None if exclude is None else exclude.tobytes(), n, extra,
+           tuple(groups), multiplier, None if exclude is None else exclude.tobytes(), n,
            pair_multiplier)
     if key not in _FINDERS:
         _FINDERS[key] = PairFinder(lo, hi, cut, skin, group, groups, multiplier, exclude=exclude,
-                                   n_bodies=n, reach_extra=extra, pair_multiplier=pair_multiplier)
+                                   n_bodies=n, pair_multiplier=pair_multiplier)
     f = copy.copy(_FINDERS[key])
     f.capacity = None
     return f
@@ -148,22 +149,20 @@ class Simulation:
         # table (it costs a compare per candidate and partner in every rebuild)
         bonded_groups = (set() if bonded is None else
                          {tuple(sorted(p)) for p in zip(group[bonded[0]].tolist(), group[bonded[1]].tolist())})
-        self.finders = []
-        for inter, params in zip(scene.interactions, systems.params):
-            cut = max(interaction_cutoff(inter, jax.tree_util.tree_map(lambda a: a[k], systems.bodies),
-                                         jax.tree_util.tree_map(lambda a: a[k], params))
+        self.finders, self._finder_args = [], []
+        for inter in scene.interactions:
+            cut = max(interaction_cutoff(inter, jax.tree_util.tree_map(lambda a: a[k], systems.bodies))
                       for k in range(systems.dt.shape[0]))
-            in_groups = np.isin(group, inter.groups)
-            needs_mask = not (in_groups.all() and inter.groups[0] == inter.groups[1])
-            extra = float(np.max(np.asarray(params.rupture))) if inter.wet else 0.0
-            self.finders.append(_finder(scene.domain_lo, scene.domain_hi, cut, scene.skin,
-                                        group if needs_mask else None, inter.groups,
-                                        capacity_multiplier,
-                                        bonded if tuple(sorted(inter.groups)) in bonded_groups else None,
-                                        len(group), extra, pair_multiplier))
+            self._finder_args.append(dict(
+                lo=scene.domain_lo, hi=scene.domain_hi, cut=cut, group=group,
+                groups=inter.groups, multiplier=capacity_multiplier, n=len(group),
+                exclude=bonded if tuple(sorted(inter.groups)) in bonded_groups else None,
+                pair_multiplier=pair_multiplier))
+            self.finders.append(_finder(skin=scene.skin, **self._finder_args[-1]))
         xs, rs = systems.bodies.position, systems.bodies.radius
         self.nbrs = [f.allocate(xs) for f in self.finders]
-        idxs = [f.compact(xs, rs, nb.idx, grow=True)[0] for f, nb in zip(self.finders, self.nbrs)]
+        idxs = [f.compact(xs, rs, nb, grow=True, keep=self._bridges(k, systems))[0]
+                for k, (f, nb) in enumerate(zip(self.finders, self.nbrs))]
         self.rebuilds, self.reallocations = 0, 0
         resumed = int(systems.step[0]) > 0 and all(p.idx.shape[-1] for p in systems.pairs)
         if resumed:
@@ -180,7 +179,27 @@ class Simulation:
         self.systems = self._init(systems) if not int(systems.step[0]) else systems
 
     # -- neighbor maintenance -------------------------------------------------------------
-    def rebuild(self):
+    def _bridges(self, k, systems, extra=None):
+        """Pairs that interaction k's next list must hold whatever their distance: on a wet
+        interaction, every pair whose bridge holds (and `extra`, (B, 2, K)); else None."""
+        if not self.scene.interactions[k].wet:
+            return None
+        plist = systems.pairs[k]
+        n = systems.bodies.position.shape[1]
+        wet = plist.history.moisture == WET
+        held = jnp.where(wet[:, None, :], plist.idx, n) if plist.idx.shape[-1] else plist.idx
+        return held if extra is None else jnp.concatenate([held, extra.astype(jnp.int32)], -1)
+
+    def pairs_within(self, k, gap):
+        """(B, 2, P) pairs of interaction k whose gap is below `gap` now (a one-off search
+        with the skin widened to the gap; empty slots N)."""
+        f = _finder(skin=float(gap) + 1e-12, **self._finder_args[k])
+        xs, rs = self.systems.bodies.position, self.systems.bodies.radius
+        return f.compact(xs, rs, f.allocate(xs), grow=True)[0]
+
+    def rebuild(self, bridges=None):
+        """New pair lists at the current positions. bridges: {interaction: (B, 2, K) pairs}
+        that a wet interaction's list must hold from now on (make_wet)."""
         xs = self.systems.bodies.position
         remap = _remapper(xs.shape[1])
         pairs = []
@@ -191,9 +210,10 @@ class Simulation:
                 new = f.allocate(xs)
                 self.reallocations += 1
             self.nbrs[k] = new
-            idx, overflow = f.compact(xs, rs, new.idx)
+            keep = self._bridges(k, self.systems, (bridges or {}).get(k))
+            idx, overflow = f.compact(xs, rs, new, keep=keep)
             if overflow:        # our pair capacity: grow it
-                idx, _ = f.compact(xs, rs, new.idx, grow=True)
+                idx, _ = f.compact(xs, rs, new, grow=True, keep=keep)
                 self.reallocations += 1
             pairs.append(remap(self.systems.pairs[k], idx))
         self.systems = self.systems.replace(pairs=tuple(pairs), x_ref=xs)

@@ -82,3 +82,42 @@ def test_rebuild_every_step_gives_the_same_trajectory():
     # 300 chaotic steps amplify round-off; 1e-9 m is 1e-7 of a grain diameter
     assert np.abs(xa - xb).max() < 1e-9
     assert b.rebuilds >= 300
+
+
+def test_wet_bridges_stay_in_the_contact_range_list_until_they_rupture():
+    """A wet list is searched at contact range only; the bridges made by make_wet are merged
+    in by identity. Spread the packing so that > 100 bridges lie beyond contact range + skin:
+    after a rebuild the list is exactly (pairs within R_i + R_j + skin) ∪ (held bridges),
+    every bridge is still wet, and the next step keeps them (all gaps < g_r)."""
+    from jaxdem.contacts.hill import WET
+    from jaxdem.procedures.moisture import make_wet
+    sc, s = packing(n=150, porosity=0.68, seed=3, velocity=0.0, walls=False, shrink=1.12)
+    sc = dataclasses.replace(sc, interactions=(dataclasses.replace(sc.interactions[0], wet=True),))
+    sim = Simulation(sc, s)
+    gap = 2e-3
+    make_wet(sim, 1e4, gap)
+
+    def state(sim):
+        s = sim.system
+        x, r = np.asarray(s.bodies.position), np.asarray(s.bodies.radius)
+        idx, m = np.asarray(s.pairs[0].idx), np.asarray(s.pairs[0].history.moisture)
+        n = len(r)
+        real = idx[0] < n
+        pairs = {(int(i), int(j)) for i, j in idx[:, real].T}
+        wet = {(int(i), int(j)) for i, j in idx[:, real & (m == WET)].T}
+        d = np.linalg.norm(x[:, None] - x[None], axis=-1) - r[:, None] - r[None]
+        return pairs, wet, d, n
+
+    pairs, wet0, d, n = state(sim)
+    expect = {(i, j) for i in range(n) for j in range(i + 1, n) if d[i, j] <= gap}
+    assert wet0 == expect and len(wet0) > 50
+    xs = sim.systems.bodies.position * 1.08          # spread: gaps grow by up to ~2 mm
+    sim.systems = sim.systems.replace(bodies=sim.systems.bodies.replace(position=xs))
+    sim.rebuild()
+    pairs, wet, d, n = state(sim)
+    near = {(i, j) for i in range(n) for j in range(i + 1, n) if d[i, j] < sc.skin}
+    far = {p for p in wet0 if d[p] >= sc.skin}
+    assert len(far) > 100                             # bridges beyond the search range
+    assert pairs == near | wet0 and wet == wet0
+    sim.run(1)
+    assert state(sim)[1] == wet0

@@ -169,12 +169,14 @@ def test_wetting_bridges_the_close_pairs_and_later_contacts_stay_dry(material):
 
 
 def test_test_inputs_are_traced_per_member(material):
-    """Two specimens with different confinement, strain rate and cycle strain run as one
-    vmapped program, each on its own targets."""
-    scene, systems = _specimens(material, n=2)
-    members = [T.TestMember(2e5, 0.0, 2.0, 5e-3), T.TestMember(3e5, 0.0, 3.0, 3e-3)]
+    """Two specimens with different confinement, suction, strain rate and cycle strain run
+    as one vmapped program, each on its own targets; the dry one holds no bridge."""
+    scene, systems = _specimens(material, n=2, wet=True)
+    members = [T.TestMember(2e5, 0.0, 2.0, 5e-3), T.TestMember(3e5, 3e4, 3.0, 3e-3)]
     tri = T.Triaxial(TEST, scene, systems, members, progress=False).run()
     tr = tri.trace()
+    bridges = tri.records()["wet_bridges"][0]
+    assert bridges[0] == 0 < bridges[1]
     for k, m in enumerate(members):
         peak = np.nonzero(tr["stage"][:, k] == 0)[0][-1]      # each member's own stage switch
         assert tr["eps_a"][peak, k] == pytest.approx(-m.cycle_strain, rel=TEST.tol_strain)

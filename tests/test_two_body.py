@@ -45,7 +45,10 @@ def test_wet_bridge_ruptures_at_twice_the_smaller_radius():
     rec = sim.run(3300)
     gap, state, f = rec["gap"][:, 0], rec["state"][:, 0], rec["f"][:, 0]
     wet = state == WET
-    assert wet[0] and state[-1] == RUPTURED
+    k = int(np.argmin(wet))                       # wet until step k, never again after
+    assert wet[0] and wet[:k].all() and not wet[k:].any()
+    assert state[k] == RUPTURED                   # the list still holds it when it ruptures
+    assert sim.rebuilds > 0 and gap[k] > 5 * sc.skin   # rebuilt past the contact search range
     last_wet = gap[wet].max()
     first_dry = gap[~wet].min()
     assert last_wet <= 10e-3 < first_dry

@@ -2,8 +2,13 @@
 
 Policy (see README, "Neighbor lists"):
 * one jax-md OrderedSparse list (i < j) per pair interaction, cutoff = the largest possible
-  R_i + R_j of the two groups (+ rupture range on wet scenes) and skin `dr_threshold`;
-  the contact test itself is the real gap R_i + R_j - d > 0 inside the law;
+  R_i + R_j of the two groups and skin `dr_threshold`; the contact test itself is the real
+  gap R_i + R_j - d > 0 inside the law;
+* wet bridges reach beyond contact (to the rupture distance), but they only exist between
+  pairs wetted once by `make_wet`: a rebuild merges the pairs whose bridge still holds
+  (`keep`) into the new list, so a bridge never leaves the list before it ruptures, and
+  the search cutoff stays the contact one (a rupture-range cutoff on a wide grading
+  holds ~(2 + c_r)^3 / 8 times more candidates);
 * inside a compiled chunk the list is fixed; each step first checks (for every member of a
   vmapped batch at once) that no body has moved more than skin/2 from where the list was
   built. When one has, the chunk stops *before* computing forces, the host rebuilds all
@@ -107,25 +112,25 @@ def _partner_table(pairs, n):
     return jnp.asarray(table)
 
 
-def _keep(x, r, cand, skin, extra):
+def _keep(x, r, cand, skin):
     n = x.shape[0]
     i, j = cand[0], cand[1]
     valid = (i < n) & (j < n)
     ic, jc = jnp.clip(i, 0, n - 1), jnp.clip(j, 0, n - 1)
-    reach = r[ic] + r[jc] + extra * jnp.minimum(r[ic], r[jc]) + skin
+    reach = r[ic] + r[jc] + skin
     return valid & (jnp.sum((x[jc] - x[ic]) ** 2, -1) < reach**2)
+
+
+@partial(jax.jit, static_argnums=(3,))
+@partial(jax.vmap, in_axes=(0, 0, 0, None))
+def _count_pairs(x, r, cand, skin):
+    return jnp.sum(_keep(x, r, cand, skin))
 
 
 @partial(jax.jit, static_argnums=(3, 4))
 @partial(jax.vmap, in_axes=(0, 0, 0, None, None))
-def _count_pairs(x, r, cand, skin, extra):
-    return jnp.sum(_keep(x, r, cand, skin, extra))
-
-
-@partial(jax.jit, static_argnums=(3, 4, 5))
-@partial(jax.vmap, in_axes=(0, 0, 0, None, None, None))
-def _compact_pairs(x, r, cand, skin, extra, capacity):
-    keep = _keep(x, r, cand, skin, extra)
+def _compact_pairs(x, r, cand, skin, capacity):
+    keep = _keep(x, r, cand, skin)
     slot = jnp.where(keep, jnp.cumsum(keep) - 1, capacity)
     out = jnp.full((2, capacity), x.shape[0], jnp.int32)
     out = out.at[:, slot].set(cand.astype(jnp.int32), mode="drop")
@@ -139,21 +144,21 @@ class PairFinder:
 
     `domain_lo/hi`: a box that must contain every body (jax-md assigns cells by truncation,
     so a body outside aliases onto another cell); it is padded to >= 3 cells per side so
-    jax-md never silently falls back to all-pairs candidates.
+    jax-md never silently falls back to all-pairs candidates. The search runs over the
+    bodies of its two groups only: other bodies (the densely packed grid balls, for the
+    grain-grain list) would inflate every cell's capacity, and with it the candidates.
     """
 
     def __init__(self, domain_lo, domain_hi, r_cutoff, skin, group=None, groups=(0, 0),
-                 capacity_multiplier=1.5, exclude=None, n_bodies=None, reach_extra=0.0,
-                 pair_multiplier=None):
-        """group/groups: keep only pairs between bodies of these two groups. exclude: (2, B)
-        pairs that must never appear (bonded pairs: they interact through their bond);
-        it needs n_bodies. reach_extra c: a pair interacts out to R_i + R_j + c min(R_i, R_j)
-        (the rupture range of wet bridges); jax-md's single cutoff must cover the largest."""
+                 capacity_multiplier=1.5, exclude=None, n_bodies=None, pair_multiplier=None):
+        """group (N,)/groups: keep only pairs between bodies of these two groups (None: all
+        bodies). exclude: (2, B) pairs that must never appear (bonded pairs: they interact
+        through their bond); it needs n_bodies. A pair is kept while its centres are closer
+        than R_i + R_j + skin; jax-md's single cutoff r_cutoff + skin covers the largest."""
         self.capacity_multiplier = float(capacity_multiplier)
         # headroom of our compacted list (every slot costs a kernel evaluation each step);
         # capacity_multiplier sizes jax-md's candidate buffers (they cost only at rebuilds)
         self.pair_multiplier = float(pair_multiplier or capacity_multiplier)
-        self.reach_extra = float(reach_extra)
         self.capacity = None
         from jax_md import partition, space  # heavy import, only where lists are built
 
@@ -164,11 +169,27 @@ class PairFinder:
         size = np.maximum(np.asarray(domain_hi, float) - self.lo, 3.05 * cutoff)
         self.box = size
         disp, _ = space.free()
-        g = None if group is None else jnp.asarray(np.asarray(group, np.int32))
+        a, b = groups
+        # the bodies searched (local index k is body members[k]); None: all of them
+        self.members, g = None, None
+        if group is not None:
+            group = np.asarray(group, np.int32)
+            mine = np.isin(group, groups)
+            if not mine.all():
+                self.members = jnp.asarray(np.nonzero(mine)[0].astype(np.int32))
+            if a != b:                      # a subset of one group needs no group test
+                g = jnp.asarray(group[mine])
+            n_bodies = len(group)
         partners = None
         if exclude is not None and np.size(exclude):
-            partners = _partner_table(exclude, n_bodies)
-        a, b = groups
+            local = np.arange(n_bodies) if self.members is None else \
+                np.full(n_bodies, -1, np.int64)
+            if self.members is not None:
+                local[np.asarray(self.members)] = np.arange(len(self.members))
+            ex = local[np.asarray(exclude)]
+            ex = ex[:, (ex >= 0).all(0)]     # pairs with a body outside the search never occur
+            n_local = n_bodies if self.members is None else len(self.members)
+            partners = _partner_table(ex, n_local) if ex.size else None
 
         def mask_fn(idx):
             n = idx.shape[0]
@@ -194,7 +215,17 @@ class PairFinder:
         self._rebuild_from = jax.jit(jax.vmap(self._rebuild_fns.update, in_axes=(0, None)))
 
     def shift(self, x):
+        if self.members is not None:
+            x = x[:, self.members]
         return x - jnp.asarray(self.lo, x.dtype)
+
+    def candidates(self, nbrs, n_bodies):
+        """jax-md's candidate pairs (B, 2, C) as body indices (empty slots n_bodies)."""
+        if self.members is None:
+            return nbrs.idx
+        m = self.members
+        return jnp.where(nbrs.idx < m.shape[0], m[jnp.clip(nbrs.idx, 0, m.shape[0] - 1)],
+                         n_bodies).astype(jnp.int32)
 
     def allocate(self, xs, extra_capacity=0):
         """Batched positions (B, N, 3) -> batched NeighborList, grown until no member overflows.
@@ -216,17 +247,44 @@ class PairFinder:
         new = self._rebuild(self.shift(xs), nbrs)
         return new, bool(np.any(np.asarray(new.did_buffer_overflow)))
 
-    def compact(self, xs, rs, cand, grow=False):
-        """Keep the candidates that can interact before the next rebuild (centre distance
-        < R_i + R_j + reach + skin: jax-md's cutoff is the largest such sum, so for a
-        polydisperse packing most of its candidates never can) in a list of our own
-        capacity. Returns (idx (B, 2, capacity), overflowed); grow=True first sizes the
-        capacity to the count times the capacity multiplier."""
-        counts = np.asarray(_count_pairs(xs, rs, cand, self.skin, self.reach_extra))
-        need = int(counts.max(initial=0))
+    def compact(self, xs, rs, nbrs, grow=False, keep=None):
+        """Keep jax-md's candidates (`nbrs`) that can interact before the next rebuild (centre distance
+        < R_i + R_j + skin: jax-md's cutoff is the largest such sum, so for a polydisperse
+        packing most of its candidates never can) in a list of our own capacity. `keep`
+        (B, 2, K; empty slots N): pairs merged in whatever their distance (wet bridges),
+        each pair once. Returns (idx (B, 2, capacity), overflowed); grow=True first sizes
+        the capacity to the count times the capacity multiplier."""
+        n = xs.shape[1]
+        cand = self.candidates(nbrs, n)
+        need = int(np.asarray(_count_pairs(xs, rs, cand, self.skin)).max(initial=0))
+        if keep is not None and (grow or self.capacity is None):   # the exact merged count
+            wide = need + 8
+            tmp = _compact_pairs(xs, rs, cand, self.skin, wide)
+            need = int(np.max(_merge_pairs(tmp, keep, n, wide + keep.shape[-1])[1]))
         if grow or self.capacity is None or need > self.capacity:
             if not grow and self.capacity is not None:
                 return None, True
             self.capacity = max(int(np.ceil(need * self.pair_multiplier)) + 8, 8)
-        idx = _compact_pairs(xs, rs, cand, self.skin, self.reach_extra, self.capacity)
-        return idx, False
+        idx = _compact_pairs(xs, rs, cand, self.skin, self.capacity)
+        if keep is None:
+            return idx, False
+        idx, unique = _merge_pairs(idx, keep, n, self.capacity)
+        return idx, int(np.max(unique)) > self.capacity
+
+
+@partial(jax.jit, static_argnums=(2, 3))
+@partial(jax.vmap, in_axes=(0, 0, None, None))
+def _merge_pairs(idx, keep, n, capacity):
+    """Union of two (2, *) pair arrays (empty slots n) in canonical (i, j) order, each pair
+    once, in `capacity` slots; and the number of distinct pairs."""
+    both = jnp.concatenate([idx, keep.astype(jnp.int32)], axis=1)
+    ok = (both[0] < n) & (both[1] < n)
+    i, j = jnp.where(ok, both[0], n), jnp.where(ok, both[1], n)
+    order = jnp.lexsort((j, i))
+    i, j = i[order], j[order]
+    first = jnp.concatenate([jnp.ones((1,), bool), (i[1:] != i[:-1]) | (j[1:] != j[:-1])])
+    real = first & (i < n)
+    slot = jnp.where(real, jnp.cumsum(real) - 1, capacity)
+    out = jnp.full((2, capacity), n, jnp.int32)
+    out = out.at[:, slot].set(jnp.stack([i, j]), mode="drop")
+    return out, jnp.sum(real)

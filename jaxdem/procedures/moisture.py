@@ -1,6 +1,7 @@
 """Wetting (PFC hill `make_wet gap g_m`): every grain pair within the gap becomes wet."""
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -10,16 +11,24 @@ from jaxdem.contacts.hill import DRY, WET, HillParams
 
 
 def make_wet(sim, suction, gap, interaction=0):
-    """Assign suction psi (Pa) to a Simulation's hill interaction and wet every pair within
-    `gap` (m); contacts formed later stay dry. Checks on the host, then applies the pure
-    `wet_contacts` to every batch member and re-evaluates the forces."""
-    check_wet(sim.systems, sim.scene, suction, gap, interaction)
-    sim.apply(lambda s: wet_contacts(s, suction, gap, interaction))
+    """Assign suction psi (Pa; a scalar or one value per batch member) to a Simulation's
+    hill interaction and wet every pair within `gap` (m); contacts formed later stay dry.
+    Checks on the host, finds the pairs within the gap (the contact list need not hold
+    them) and rebuilds the list with them, so from then on it keeps every held bridge
+    until it ruptures; then applies the pure `wet_contacts` to every batch member and
+    re-evaluates the forces."""
+    dtype = sim.systems.dt.dtype
+    psi = jnp.broadcast_to(jnp.asarray(suction, dtype), sim.systems.dt.shape)
+    first = jax.tree_util.tree_map(lambda a: a[0], sim.systems)
+    check_wet(first, sim.scene, float(jnp.max(psi)), gap, interaction)
+    V.check_nonnegative("suction", float(jnp.min(psi)))
+    sim.rebuild(bridges={interaction: sim.pairs_within(interaction, gap)})
+    sim.apply(lambda s, p: wet_contacts(s, p, gap, interaction), psi)
 
 
 def check_wet(system, scene, suction, gap, interaction=0):
-    """The scene's interaction must be declared wet (its pair-list cutoff then covers the
-    rupture range) and the wetting gap must lie below the rupture distance."""
+    """The scene's interaction must be declared wet (its kernel then traces the suction
+    branch) and the wetting gap must lie below the rupture distance."""
     V.check_nonnegative("suction", suction)
     V.check_nonnegative("gap", gap)
     inter = scene.interactions[interaction]
@@ -38,11 +47,12 @@ def check_wet(system, scene, suction, gap, interaction=0):
 
 
 def wet_contacts(system, suction, gap, interaction=0):
-    """Pure: suction on, moisture state WET for pairs with gap <= `gap`, DRY otherwise."""
+    """Pure: suction on, moisture state WET for pairs with gap <= `gap`, DRY otherwise (all
+    DRY at zero suction: a dry member of a batch holds no bridges)."""
     p = system.params[interaction]
     plist = system.pairs[interaction]
     g, _, _, valid = pair_geometry(plist, system.bodies)
-    wet = valid & (g.gap <= gap)
+    wet = valid & (g.gap <= gap) & (jnp.asarray(suction) > 0)
     h = plist.history.replace(moisture=jnp.where(wet, WET, DRY).astype(jnp.int32))
     pairs = list(system.pairs)
     pairs[interaction] = plist.replace(history=h)

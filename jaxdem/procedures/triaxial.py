@@ -44,7 +44,7 @@ from jaxdem.measure import measure_regions, vessel_regions
 from jaxdem.measure.response import (cycle_branches, dilation_onset, resilient_modulus,
                                      to_zero_deviator)
 from jaxdem.procedures.driver import PhaseDriver
-from jaxdem.procedures.moisture import check_wet, wet_contacts
+from jaxdem.procedures.moisture import check_wet, make_wet
 from jaxdem.simulate import ConvergenceError, Simulation, batched_criterion
 
 
@@ -319,8 +319,6 @@ class Triaxial(PhaseDriver):
         self.sim = Simulation(scene, state, batched=batched, record=trace_record,
                               chunk=max(test.check_every, test.record_every),
                               capacity_multiplier=capacity, pair_multiplier=pair_capacity)
-        if scene.wet:
-            self.sim.rebuild()       # a wet scene's lists reach the rupture distance
         self.axis = axial_direction(first.walls)
         self.regions = self._regions() if regions is None else jax.tree_util.tree_map(
             lambda a: jnp.stack([a] * n), regions)
@@ -401,8 +399,7 @@ class Triaxial(PhaseDriver):
         t = self.test
         if name == "wet":
             if any(m.suction > 0 for m in self.members):
-                gap = t.wet_gap
-                self.sim.apply(lambda s, p: wet_contacts(s, p, gap), self._per_member("suction"))
+                make_wet(self.sim, self._per_member("suction"), t.wet_gap)
         elif name == "seat":
             f = t.v_lim_factor
             self.sim.apply(lambda s, pc, r: _seat(s, pc, r, f), self._per_member("confinement"),
