@@ -253,7 +253,7 @@ class PairFinder:
         packing most of its candidates never can) in a list of our own capacity. `keep`
         (B, 2, K; empty slots N): pairs merged in whatever their distance (wet bridges),
         each pair once. Returns (idx (B, 2, capacity), overflowed); grow=True first sizes
-        the capacity to the count times the capacity multiplier."""
+        the capacity to the count times the pair multiplier (at least 4x the old one)."""
         n = xs.shape[1]
         cand = self.candidates(nbrs, n)
         need = int(np.asarray(_count_pairs(xs, rs, cand, self.skin)).max(initial=0))
@@ -264,7 +264,15 @@ class PairFinder:
         if grow or self.capacity is None or need > self.capacity:
             if not grow and self.capacity is not None:
                 return None, True
-            self.capacity = max(int(np.ceil(need * self.pair_multiplier)) + 8, 8)
+            size = max(int(np.ceil(need * self.pair_multiplier)) + 8, 8)
+            if self.capacity is not None:
+                # outgrown (a packing that flows into a grid grows its grain-grid list by
+                # 2x again and again): every new size recompiles the time loop, so grow at
+                # least 4x, up to the pairs jax-md found
+                found = int(np.asarray(jnp.sum(cand[:, 0] < n, axis=-1)).max(initial=0))
+                found += 0 if keep is None else keep.shape[-1]
+                size = max(size, min(4 * self.capacity, found + 8))
+            self.capacity = size
         idx = _compact_pairs(xs, rs, cand, self.skin, self.capacity)
         if keep is None:
             return idx, False
