@@ -1,4 +1,15 @@
 """Shared pieces of the benchmark scripts."""
+import os
+
+RESULTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
+
+
+def write_report(name, lines):
+    """Write the lines of a results file to benchmarks/results/<name> and print them."""
+    os.makedirs(RESULTS, exist_ok=True)
+    with open(os.path.join(RESULTS, name), "w") as fh:
+        fh.write("\n".join(lines) + "\n")
+    print("\n".join(lines))
 
 
 def run_header(meta):

@@ -29,7 +29,7 @@ jax.config.update("jax_enable_x64", True)
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from accuracy import run_meta            # noqa: E402
-from bench_common import run_header, specimen  # noqa: E402
+from bench_common import run_header, specimen, write_report  # noqa: E402
 from jaxdem.procedures import triaxial as T  # noqa: E402
 from jaxdem.procedures.genesis import load_material_config, run_genesis  # noqa: E402
 
@@ -87,12 +87,9 @@ def main():
     lines += ["", "Not the memo's material: a coarser specimen of the same grading shape. The grading, "
               "vessel and friction of C5Q are not tabulated in the memo (physics.md §9.6: the "
               "grading is the fistPkg Class5 proxy [PROP])."]
-    os.makedirs(os.path.join(HERE, "results"), exist_ok=True)
-    with open(os.path.join(HERE, "results", "c5q_coarse.md"), "w") as fh:
-        fh.write("\n".join(lines) + "\n")
     with open(os.path.join(args.out, "summary.json"), "w") as fh:
         json.dump(dict(meta=meta, results=res), fh, indent=2)
-    print("\n".join(lines))
+    write_report("c5q_coarse.md", lines)
 
 
 if __name__ == "__main__":

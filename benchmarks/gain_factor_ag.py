@@ -24,7 +24,7 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from accuracy import run_meta            # noqa: E402
-from bench_common import run_header     # noqa: E402
+from bench_common import run_header, write_report  # noqa: E402
 from jaxdem.measure.response import gain_factor, gain_factor_curve  # noqa: E402
 from jaxdem.procedures.genesis import load_material_config, run_genesis, with_packing  # noqa: E402
 from jaxdem.procedures.triaxial import load_triaxial_config, run_triaxial  # noqa: E402
@@ -93,9 +93,7 @@ def main():
               "| porosity | gain factor (secant) | gain factor (slope) |", "|---:|---:|---:|"]
     lines += [f"| {n:.4f} | {g:.3f} | {h:.3f} |" for n, g, h in zip(grid, curve, curve_s)]
     lines += ["", "memo §3.1: the grid has a negligible effect on the MR of this simple system."]
-    with open(os.path.join(HERE, "results", "gain_factor_ag.md"), "w") as fh:
-        fh.write("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    write_report("gain_factor_ag.md", lines)
 
 
 if __name__ == "__main__":

@@ -23,12 +23,12 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np  # noqa: E402
 
 from jaxdem.measure import vessel_regions  # noqa: E402
+from bench_common import write_report  # noqa: E402
 from jaxdem.procedures.genesis import (Genesis, Member, load_material_config, material_report,  # noqa: E402
                                        member_system, with_packing)
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 CFG = os.path.join(HERE, "..", "configs", "materials", "ag.toml")
-OUT = os.path.join(HERE, "results", "genesis_seeds.md")
 
 
 def main():
@@ -72,9 +72,7 @@ def main():
               f"{con.std(ddof=1):.0f} | {sd(ratio)} | | {por_n.mean():.4f} ± {por_n.std(ddof=1):.4f} "
               f"| {sd(ratio_n)} |",
               "", "memo: porosity 0.379, 1362 contacts, measured = wall mean stress (Fig. 37)."]
-    with open(OUT, "w") as fh:
-        fh.write("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    write_report("genesis_seeds.md", lines)
 
 
 if __name__ == "__main__":

@@ -25,7 +25,7 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from accuracy import run_meta            # noqa: E402
-from bench_common import run_header     # noqa: E402
+from bench_common import run_header, write_report  # noqa: E402
 from jaxdem.bodies.vessel import vessel_bounds  # noqa: E402
 from jaxdem.measure import vessel_regions  # noqa: E402
 from jaxdem.procedures.genesis import (Genesis, load_material_config, material_report,  # noqa: E402
@@ -75,9 +75,7 @@ def main():
                      f"{r['nominal'] / r['wall']:.3f} | {r['current'] / r['wall']:.3f} | "
                      f"{r['whole'] / r['wall']:.4f} | {r['por_n']:.4f} / {r['por_c']:.4f} | {r['wall_s']:.0f} |")
     lines += ["", "memo (Fig. 37): the measured mean stress reaches the wall value (issue-4 goal: within 2 %)."]
-    with open(os.path.join(HERE, "results", "genesis_size.md"), "w") as fh:
-        fh.write("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    write_report("genesis_size.md", lines)
 
 
 if __name__ == "__main__":

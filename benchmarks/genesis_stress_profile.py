@@ -22,11 +22,11 @@ import numpy as np  # noqa: E402
 from jaxdem.bodies.vessel import vessel_bounds, wall_stress, stress_invariants  # noqa: E402
 from jaxdem.dynamics.forces import contact_forces  # noqa: E402
 from jaxdem.measure import wall_contact_dyadic  # noqa: E402
+from bench_common import write_report  # noqa: E402
 from jaxdem.procedures.genesis import load_material  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 WORK = os.path.join(HERE, "_work", "genesis")
-OUT = os.path.join(HERE, "results", "genesis_stress_profile.md")
 EDGES = np.array([0.0, 0.01, 0.02, 0.03, 1.0])        # m from the nearest wall
 
 
@@ -72,10 +72,7 @@ def main(paths):
         name, sm, frac, whole, wall = profile(p)
         cells = " | ".join(f"{-v / 1e6:.3f} ({100 * f:.0f} % of V)" for v, f in zip(sm, frac))
         lines.append(f"| {name} | {cells} | {-whole / 1e6:.3f} | {-wall / 1e6:.3f} |")
-    os.makedirs(os.path.dirname(OUT), exist_ok=True)
-    with open(OUT, "w") as fh:
-        fh.write("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    write_report("genesis_stress_profile.md", lines)
 
 
 if __name__ == "__main__":

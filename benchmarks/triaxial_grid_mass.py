@@ -24,7 +24,7 @@ jax.config.update("jax_enable_x64", True)
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from accuracy import run_meta            # noqa: E402
-from bench_common import run_header, specimen  # noqa: E402
+from bench_common import run_header, specimen, write_report  # noqa: E402
 from jaxdem.procedures import triaxial as T  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -72,9 +72,7 @@ def main():
                      f"{(r['resilient_modulus_Pa'] / base['resilient_modulus_Pa'] - 1) * 100:+.2f} % | "
                      f"{r['resilient_modulus_slope_Pa'] / 1e6:.1f} | {r['deviator_at_peak_Pa'] / 1e6:.4f} | "
                      f"{r['dilation_onset_strain'] * 100:.3f} | {r['steps']} | {r['wall_s']:.0f} |")
-    with open(os.path.join(HERE, "results", "triaxial_grid_mass.md"), "w") as fh:
-        fh.write("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    write_report("triaxial_grid_mass.md", lines)
 
 
 if __name__ == "__main__":

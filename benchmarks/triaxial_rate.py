@@ -22,7 +22,7 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from accuracy import run_meta            # noqa: E402
-from bench_common import run_header, specimen  # noqa: E402
+from bench_common import run_header, specimen, write_report  # noqa: E402
 from jaxdem.procedures import triaxial as T  # noqa: E402
 from jaxdem.procedures.genesis import load_material_config, run_genesis  # noqa: E402
 
@@ -71,10 +71,7 @@ def main():
                      f"{r['resilient_modulus_measured_Pa'] / 1e6:.1f} | {r['deviator_at_peak_Pa'] / 1e6:.4f} | "
                      f"{r['max_servo_error_loading']:.4f} | {r['steps']} | {r['wall_s']:.0f} |")
     lines += ["", "Goal (issue 5): MR changes by less than 2 % when the rate is halved."]
-    out = os.path.join(HERE, "results", "triaxial_rate.md")
-    with open(out, "w") as fh:
-        fh.write("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    write_report("triaxial_rate.md", lines)
 
 
 if __name__ == "__main__":
