@@ -187,7 +187,7 @@ class Simulation:
         plist = systems.pairs[k]
         n = systems.bodies.position.shape[1]
         wet = plist.history.moisture == WET
-        held = jnp.where(wet[:, None, :], plist.idx, n) if plist.idx.shape[-1] else plist.idx
+        held = jnp.where(wet[:, None, :], plist.idx, n)
         return held if extra is None else jnp.concatenate([held, extra.astype(jnp.int32)], -1)
 
     def pairs_within(self, k, gap):

@@ -182,14 +182,12 @@ class PairFinder:
             n_bodies = len(group)
         partners = None
         if exclude is not None and np.size(exclude):
-            local = np.arange(n_bodies) if self.members is None else \
-                np.full(n_bodies, -1, np.int64)
-            if self.members is not None:
-                local[np.asarray(self.members)] = np.arange(len(self.members))
+            searched = np.arange(n_bodies) if self.members is None else np.asarray(self.members)
+            local = np.full(n_bodies, -1, np.int64)
+            local[searched] = np.arange(len(searched))
             ex = local[np.asarray(exclude)]
             ex = ex[:, (ex >= 0).all(0)]     # pairs with a body outside the search never occur
-            n_local = n_bodies if self.members is None else len(self.members)
-            partners = _partner_table(ex, n_local) if ex.size else None
+            partners = _partner_table(ex, len(searched)) if ex.size else None
 
         def mask_fn(idx):
             n = idx.shape[0]

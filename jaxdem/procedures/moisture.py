@@ -20,8 +20,7 @@ def make_wet(sim, suction, gap, interaction=0):
     dtype = sim.systems.dt.dtype
     psi = jnp.broadcast_to(jnp.asarray(suction, dtype), sim.systems.dt.shape)
     first = jax.tree_util.tree_map(lambda a: a[0], sim.systems)
-    check_wet(first, sim.scene, float(jnp.max(psi)), gap, interaction)
-    V.check_nonnegative("suction", float(jnp.min(psi)))
+    check_wet(first, sim.scene, float(jnp.min(psi)), gap, interaction)   # every psi >= 0
     sim.rebuild(bridges={interaction: sim.pairs_within(interaction, gap)})
     sim.apply(lambda s, p: wet_contacts(s, p, gap, interaction), psi)
 
