@@ -293,7 +293,9 @@ def _small_grid_toml(tmp_path):
 
 def test_grid_embedment_bonds_follow_the_grains(tmp_path):
     """The grid's bonds join grid balls (indices after the grains), the grid is fixed until
-    the embed phase and free afterwards, and it stores strain energy at the end."""
+    the embed phase and free afterwards, and it stores strain energy at the end. Its masses
+    are x100 (packing.grid_density_scale) only while it packs free: the material keeps the
+    real ones."""
     cfg = small_config(grid=dict(config=_small_grid_toml(tmp_path)), cloud_porosity=0.5,
                        grid_density_scale=100.0, n_lim=80000)
     scene, systems, info, grid = G.build(cfg)
@@ -306,9 +308,15 @@ def test_grid_embedment_bonds_follow_the_grains(tmp_path):
     x = np.asarray(s.bodies.position)[:n]
     r = np.asarray(s.bodies.radius)[:n]
     assert not grid.exclusion_contains(x, r).any()
+    mass0 = np.asarray(s.bodies.mass)
     gen = G.Genesis(cfg, progress=False)
+    gen.run(until="embed")
+    mass = np.asarray(G.member_system(gen.sim.systems, 0).bodies.mass)
+    np.testing.assert_allclose(mass[n:], 100.0 * mass0[n:], rtol=1e-12)
+    np.testing.assert_array_equal(mass[:n], mass0[:n])
     gen.run()
     st = G.member_system(gen.sim.systems, 0)
+    np.testing.assert_allclose(np.asarray(st.bodies.mass), mass0, rtol=1e-12)
     assert [p["phase"] for p in gen.phase_log] == ["calm", "relax", "confine", "embed", "finalize"]
     assert not np.asarray(st.bodies.fixed).any()
     rep = G.material_report(gen.scene, st, gen.regions)

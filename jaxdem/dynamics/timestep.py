@@ -34,3 +34,12 @@ def auto_timestep(policy, bodies, stiffness, wall_speed=0.0, skin=None):
         vb = jnp.max(jnp.linalg.norm(bodies.velocity, axis=-1))
         dt = jnp.minimum(dt, jnp.where(vb > 0, 0.25 * skin / jnp.where(vb > 0, vb, 1.0), dt))
     return dt.astype(bodies.mass.dtype)
+
+
+def scale_group_mass(system, group, factor):
+    """[PROP, physics.md §5.3] mass and rotational inertia of the bodies of `group` times
+    `factor` (the others keep theirs): density scaling of light bodies that would otherwise set
+    the timestep (the grid balls), for quasi-static procedures only."""
+    b = system.bodies
+    f = jnp.where(b.group == group, factor, 1.0).astype(b.mass.dtype)
+    return system.replace(bodies=b.replace(mass=b.mass * f, inertia=b.inertia * f))

@@ -37,6 +37,7 @@ from jaxdem.bodies.vessel import stress_invariants, vessel_bounds, vessel_length
 from jaxdem.dynamics.control import make_control, servo_error
 from jaxdem.dynamics.forces import contact_forces, pair_geometry
 from jaxdem.dynamics.step import average_ratio
+from jaxdem.dynamics.timestep import scale_group_mass
 from jaxdem.grid import generate_grid_set, load_grid_config
 from jaxdem.measure import measure_regions, vessel_average_stress, vessel_regions
 from jaxdem.procedures.driver import PhaseDriver
@@ -122,7 +123,8 @@ class PackingConfig:
     PFC procedure constants [SRC ft.fis]: servo gain factor and refresh, calming interval,
     overlap ratio ending the calm phase, relax pressure ratio. check_every: steps between
     host checks. exclusion: 'drop' or 'resample' grains that intrude the grid region.
-    grid_density_scale [PROP]: grid-ball mass factor during packing (1 = real masses).
+    grid_density_scale [PROP]: grid-ball mass factor while the freed grid packs (the embed
+    phase; finalize restores the real masses, which the material keeps; 1 = real masses).
     regions: the measurement spheres are sized from the 'nominal' vessel of the config
     (physics.md §6.3: R_m = 48 mm for AG) or [PROP] from the 'current' specimen (the vessel
     as the walls now stand, the final one for the material). The AG vessel contracts from
@@ -360,7 +362,7 @@ def _bodies(cfg, grid, x, r, dtype):
     fixed = np.zeros((n + m, 6), bool)
     fixed[n:] = True                       # step 1: the grid is held during packing
     return make_spheres(np.concatenate([x, grid.position]), cat(r, grid.radius),
-                        density=cat(g.density, gc.density * cfg.packing.grid_density_scale),
+                        density=cat(g.density, gc.density),
                         young=cat(g.young, g.young), poisson=cat(g.poisson, g.poisson),
                         damping=cat(g.damping, gc.damp), group=cat(GRAIN, GRID).astype(np.int32),
                         fixed=fixed, dtype=dtype)
@@ -449,6 +451,11 @@ def _free_grid(s):
     return s.replace(bodies=b.replace(fixed=jnp.where(grid, False, b.fixed)))
 
 
+def _scaled_grid(s, factor):
+    """Grid masses x factor while the free grid packs (physics.md §5.3); 1 leaves s as is."""
+    return s if factor == 1.0 else scale_group_mass(s, GRID, factor)
+
+
 def _still_grains(s):
     b = s.bodies
     grain = (b.group == GRAIN)[:, None]
@@ -460,6 +467,7 @@ def enter_phase(sim, cfg, phase, members):
     """Apply the entry action of a phase to every member."""
     dtype = sim.systems.dt.dtype
     n = len(members)
+    scale = cfg.packing.grid_density_scale
     if phase == "calm":
         every = jnp.full((n,), cfg.packing.calm_every, jnp.int32)
         sim.apply(lambda s, k: _calm(_set_fric(s, jnp.zeros((), dtype)), k), every)
@@ -469,10 +477,12 @@ def enter_phase(sim, cfg, phase, members):
         mu = jnp.asarray([m.fric_ca for m in members], dtype)
         sim.apply(lambda s, mu: _servo(_set_fric(s, mu), True), mu)
     elif phase == "embed":
-        sim.apply(lambda s: _servo(_free_grid(s), True))
+        sim.apply(lambda s: _servo(_scaled_grid(_free_grid(s), scale), True))
     elif phase == "finalize":
         mu = jnp.full((n,), cfg.grains.fric, dtype)
-        sim.apply(lambda s, mu: _still_grains(_servo(_set_fric(s, mu), False)), mu)
+        # the material keeps real grid masses: undo the embed phase's scaling
+        sim.apply(lambda s, mu: _still_grains(_servo(_set_fric(_scaled_grid(s, 1.0 / scale), mu),
+                                                     False)), mu)
 
 
 def leave_phase(sim, phase):

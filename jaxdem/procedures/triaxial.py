@@ -40,6 +40,7 @@ from jaxdem.bodies.vessel import (BOX, direction_lengths, n_directions, stress_i
 from jaxdem.dynamics.control import control_strain, servo_error, strain_landed
 from jaxdem.dynamics.forces import contact_forces
 from jaxdem.dynamics.step import average_ratio
+from jaxdem.dynamics.timestep import scale_group_mass
 from jaxdem.measure import measure_regions, vessel_regions
 from jaxdem.measure.response import (cycle_branches, dilation_onset, resilient_modulus,
                                      to_zero_deviator)
@@ -167,9 +168,7 @@ def axial_direction(walls) -> int:
 def scale_grid_mass(s, factor):
     """[PROP] the grid balls' mass and inertia times `factor` (the grains keep theirs)."""
     from jaxdem.bodies import GRID
-    b = s.bodies
-    f = jnp.where(b.group == GRID, factor, 1.0).astype(b.mass.dtype)
-    return s.replace(bodies=b.replace(mass=b.mass * f, inertia=b.inertia * f))
+    return scale_group_mass(s, GRID, factor)
 
 
 def _seat(s, pc, rate, factor):
