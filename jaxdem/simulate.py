@@ -138,7 +138,11 @@ class Simulation:
     """
 
     def __init__(self, scene, system, batched=False, record=None, chunk=256,
-                 capacity_multiplier=1.5, pair_multiplier=None):
+                 capacity_multiplier=1.5, pair_multiplier=None, relist=False):
+        """relist: a system that already ran (step > 0, with pair lists) keeps its lists and
+        their capacity, so a resumed run continues bit-exactly; relist=True lays them out anew
+        at this Simulation's capacity (a test starting from a material: else its first
+        rebuild would change every list's size and compile the time loop a second time)."""
         self.scene, self.batched, self.record, self.chunk = scene, batched, record, int(chunk)
         self._run, self._init, self._refresh = _compiled(scene, record, self.chunk, batched)
         systems = _batched(system, batched)
@@ -161,15 +165,15 @@ class Simulation:
             self.finders.append(_finder(skin=scene.skin, **self._finder_args[-1]))
         xs, rs = systems.bodies.position, systems.bodies.radius
         self.nbrs = [f.allocate(xs) for f in self.finders]
-        idxs = [f.compact(xs, rs, nb, grow=True, keep=self._bridges(k, systems))[0]
-                for k, (f, nb) in enumerate(zip(self.finders, self.nbrs))]
         self.rebuilds, self.reallocations = 0, 0
         resumed = int(systems.step[0]) > 0 and all(p.idx.shape[-1] for p in systems.pairs)
-        if resumed:
+        if resumed and not relist:
             # a saved run (checkpoint, material): its lists and x_ref are still valid, and
             # keeping them (not a fresh list in another order) makes the resumed run bit-exact
-            self.systems = systems
+            self.adopt(systems)
             return
+        idxs = [f.compact(xs, rs, nb, grow=True, keep=self._bridges(k, systems))[0]
+                for k, (f, nb) in enumerate(zip(self.finders, self.nbrs))]
         pairs = tuple(PairList(idx, _blank_history(idx, xs.dtype)) for idx in idxs)
         remap = _remapper(xs.shape[1])
         # keep any history the caller supplied
@@ -177,6 +181,13 @@ class Simulation:
                       for old, idx, new in zip(systems.pairs, idxs, pairs))
         systems = systems.replace(pairs=pairs, x_ref=xs)
         self.systems = self._init(systems) if not int(systems.step[0]) else systems
+
+    def adopt(self, systems):
+        """Take over saved systems (a checkpoint) with their pair lists: later rebuilds keep
+        each list's size, as the run that saved them did (list size = capacity)."""
+        for f, p in zip(self.finders, systems.pairs):
+            f.capacity = int(p.idx.shape[-1])
+        self.systems = systems
 
     # -- neighbor maintenance -------------------------------------------------------------
     def _bridges(self, k, systems, extra=None):
@@ -244,7 +255,8 @@ class Simulation:
             i = int(i)
             code = np.asarray(code)
             if buf is not None and i:
-                records.append(jax.tree_util.tree_map(lambda a: np.asarray(a[:i]), buf))
+                # slice on the host: a device slice would compile once per length
+                records.append(jax.tree_util.tree_map(lambda a: np.asarray(a)[:i], buf))
             self.systems = s
             done += i
             if (code != OK).any():

@@ -317,7 +317,8 @@ class Triaxial(PhaseDriver):
             schedule=schedule if batched else schedule[0]))
         self.sim = Simulation(scene, state, batched=batched, record=trace_record,
                               chunk=max(test.check_every, test.record_every),
-                              capacity_multiplier=capacity, pair_multiplier=pair_capacity)
+                              capacity_multiplier=capacity, pair_multiplier=pair_capacity,
+                              relist=True)
         self.axis = axial_direction(first.walls)
         self.regions = self._regions() if regions is None else jax.tree_util.tree_map(
             lambda a: jnp.stack([a] * n), regions)
@@ -434,7 +435,7 @@ class Triaxial(PhaseDriver):
         from jaxdem.io.hdf5 import load_attrs, load_tree
         # the saved pair lists and x_ref stay valid (the skin guard is relative to x_ref), and
         # keeping them, not a rebuilt list in another order, makes the resumed run bit-exact
-        self.sim.systems = load_tree(path, self.sim.systems, "system")
+        self.sim.adopt(load_tree(path, self.sim.systems, "system"))
         self.x0 = load_tree(path, self.x0, "x0")
         attrs = load_attrs(path, "system")
         self._restore_position(attrs)
