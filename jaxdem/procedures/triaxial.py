@@ -289,9 +289,12 @@ class Triaxial(PhaseDriver):
 
     def __init__(self, test: TestConfig, scene, systems, members=None, progress=True,
                  checkpoint=None, checkpoint_every=None, name="triaxial", capacity=4.0,
-                 pair_capacity=2.0, regions=None):
+                 pair_capacity=1.25, regions=None):
         """regions: the measurement spheres (one Regions for every member), by default those
-        of each specimen's vessel at the start of the test."""
+        of each specimen's vessel at the start of the test. pair_capacity: slots per pair
+        of each compacted list (every slot costs a contact-law evaluation per step; a
+        small-strain test changes its pairs little, and a list that outgrows it is grown,
+        never truncated; benchmarks/triaxial_padding.py measures the choice)."""
         self.test, self.scene, self.name = test, scene, name
         self.members = [default_test_member(test)] if members is None else list(members)
         n = len(self.members)
