@@ -13,10 +13,13 @@ def write_report(name, lines):
 
 
 def run_header(meta):
-    """The line every results file opens with: machine, versions, commit, load, run time."""
+    """The line every results file opens with: machine, versions, commit (as the script
+    loaded it), load, run time."""
     return (f"Machine: {meta['machine']}; jax {meta['jax']}; git {meta['git_head']}"
             + (f" with uncommitted engine changes in {', '.join(meta['engine_files_modified'])}"
                if meta["engine_files_modified"] else "")
+            + (" (the engine on disk changed while it ran; these results are from the tree it "
+               "started with)" if meta.get("engine_changed_during_run") else "")
             + f"; 1-min load average before / after {meta['load_before']} / {meta['load_after']} "
             f"(other jobs shared the 2 cores when above ~1); total script time {meta['total_s']:.0f} s. ")
 

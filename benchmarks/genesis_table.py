@@ -1,10 +1,11 @@
 """Regenerate the material-genesis table (memo §3.1) side by side with the memo.
 
-    python benchmarks/genesis_table.py [--only AG|AG_SS20|AG_SS20_scaled]
+    python benchmarks/genesis_table.py [--only AG|AG_SS20|AG_SS20_real]
 
-Runs the genesis of configs/materials/ag.toml and ag_ss20.toml (real grid masses), and of
-AG_SS20 with the grid-ball masses scaled x100 during packing [PROP mass scaling, physics.md
-§5.3; the design notes ask to show, not assume, that it leaves the result unchanged]. Writes
+Runs the genesis of configs/materials/ag.toml and ag_ss20.toml (whose freed grid packs with
+its ball masses x100 [PROP mass scaling, physics.md §5.3]), and of AG_SS20 with real grid
+masses throughout, to show what the scaling changes on one seed (the seed scatter that
+judges it: benchmarks/genesis_grid_mass.py). Writes
 benchmarks/results/genesis.{json,md} and each run's folder under benchmarks/_work/genesis/
 (material.h5, summary.json, figures). Run times are wall-clock on this machine and include
 compilation.
@@ -31,7 +32,7 @@ OUT = os.path.join(HERE, "results")
 WORK = os.path.join(HERE, "_work", "genesis")
 
 RUNS = [("AG", "ag.toml", {}), ("AG_SS20", "ag_ss20.toml", {}),
-        ("AG_SS20_scaled", "ag_ss20.toml", {"grid_density_scale": 100.0})]
+        ("AG_SS20_real", "ag_ss20.toml", {"grid_density_scale": 1.0})]
 
 # (label, report key or callable, memo AG, memo AG_SS20, goal text)
 ROWS = [
@@ -100,8 +101,10 @@ def write_table(results, meta):
     names = [n for n, _, _ in RUNS if n in results]
     lines = ["# Material genesis against the memo (§3.1)", "",
              f"`python benchmarks/genesis_table.py`, float64. " + run_header(meta), "",
-             "AG_SS20_scaled: grid-ball masses x100 during packing [PROP, physics.md §5.3], "
-             "to show what mass scaling changes. Porosity and mean stress are the averages of "
+             "AG_SS20 packs its freed grid with ball masses x100 (config `packing."
+             "grid_density_scale`, [PROP] physics.md §5.3; finalize restores them); AG_SS20_real "
+             "keeps real masses throughout, to show what the scaling changes on this seed (over "
+             "seeds: genesis_grid_mass.md). Porosity and mean stress are the averages of "
              "the three measurement spheres (physics.md §6.3); contacts are active contacts at "
              "the end of genesis.", "",
              "| quantity | " + " | ".join(names) + " | memo AG | memo AG_SS20 | goal |",

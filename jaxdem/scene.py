@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxdem.bodies.spheres import GRAIN, Spheres
-from jaxdem.bodies.walls import Walls, no_walls
+from jaxdem.bodies.walls import Walls, no_walls, wall_offsets
 from jaxdem.contacts.geometry import PairHistory
 from jaxdem.contacts.hill import HillParams
 from jaxdem.contacts.linear import LinearParams
@@ -144,7 +144,11 @@ class System:
     bonds / bond_params: one BondList and one ParallelBondParams|BeamParams per scene bond
     interaction.
     plane_history (N,P) and cyl_history (N,C): ball-wall contact history.
-    x_ref (N,3): positions when the pair lists were built. stiffness (N,2): per-body sum
+    x_ref (N,3): positions when the pair lists were built. wall_near (K,) int32: the bodies
+    that can reach a wall before the next rebuild (empty slots N), the only ones evaluated
+    against the walls; K = 0 (no driver maintains it): every body against every wall.
+    wall_ref: the walls' offsets when wall_near was built (bodies.walls.wall_offsets), for the
+    rebuild guard. stiffness (N,2): per-body sum
     of translational / rotational contact stiffness from the last force evaluation; load
     (N,) the sum of contact force magnitudes on each body (for the equilibrium ratio).
     strain: stored contact energy at the current positions; bond_strain: its part in bonds
@@ -161,6 +165,8 @@ class System:
     plane_history: PairHistory
     cyl_history: PairHistory
     x_ref: jax.Array
+    wall_near: jax.Array
+    wall_ref: tuple
     stiffness: jax.Array
     load: jax.Array
     strain: jax.Array
@@ -246,7 +252,8 @@ def make_system(scene: Scene, bodies: Spheres, walls: Walls | None = None, param
                   bonds=bond_lists, bond_params=tuple(bond_params),
                   plane_history=_wall_history(n, walls.n_planes, dtype),
                   cyl_history=_wall_history(n, walls.n_cylinders, dtype),
-                  x_ref=bodies.position, stiffness=jnp.zeros((n, 2), dtype),
+                  x_ref=bodies.position, wall_near=jnp.zeros((0,), jnp.int32),
+                  wall_ref=wall_offsets(walls), stiffness=jnp.zeros((n, 2), dtype),
                   load=jnp.zeros((n,), dtype), strain=zero, bond_strain=zero,
                   gravity=jnp.asarray(gravity, dtype), dt=jnp.asarray(dt, dtype),
                   dt_prev=jnp.asarray(dt, dtype), time=zero,

@@ -19,7 +19,8 @@ import numpy as np
 
 from jaxdem.bodies.spheres import GRAIN
 from jaxdem.dynamics.integrate import advance_motion
-from jaxdem.dynamics.step import (OK, STATUS_TEXT, TOO_FAST, make_step, restart,
+from jaxdem.bodies.walls import min_wall_gap, wall_offsets, wall_travel
+from jaxdem.dynamics.step import (OK, STATUS_TEXT, TOO_FAST, make_step, move_walls, restart,
                                   stability_status, velocity_kick)
 from jaxdem.contacts.geometry import PairHistory
 from jaxdem.contacts.hill import WET
@@ -39,11 +40,31 @@ class InstabilityError(RuntimeError):
 
 
 def guard_ok(scene, system):
-    """True while the next step keeps every body within skin/2 of where the lists were built."""
+    """True while the next step keeps every body within skin/2 of where the lists were built
+    and, where a near-wall list is kept, every wall within skin/2 of where it stood then."""
     b, *_ = advance_motion(system.bodies, system.dt, scene.local_damping,
                            velocity_kick(scene, system))
     disp2 = jnp.max(jnp.sum((b.position - system.x_ref) ** 2, -1))
-    return disp2 <= (0.5 * scene.skin) ** 2
+    ok = disp2 <= (0.5 * scene.skin) ** 2
+    if system.wall_near.shape[-1]:
+        ok &= wall_travel(move_walls(system.walls, system.dt), system.wall_ref) <= 0.5 * scene.skin
+    return ok
+
+
+# A body joins the near-wall list within this many skins of a wall: the timestep counts walls
+# within one skin (contacts reach full stiffness on their first step), and until the next
+# rebuild the body and the wall each move by at most half a skin (guard_ok).
+WALL_MARGIN = 2.0
+
+
+@partial(jax.jit, static_argnums=(2,))
+@partial(jax.vmap, in_axes=(0, None, None))
+def _near_walls(s, margin, capacity):
+    """Bodies with a wall gap below `margin` in `capacity` slots (empty slots N), their
+    count, and where the walls stand (per batch member)."""
+    near = min_wall_gap(s.bodies.position, s.bodies.radius, s.walls) < margin
+    idx = jnp.nonzero(near, size=capacity, fill_value=near.shape[0])[0]
+    return idx.astype(jnp.int32), jnp.sum(near), wall_offsets(s.walls)
 
 
 @lru_cache(maxsize=None)
@@ -138,11 +159,13 @@ class Simulation:
     """
 
     def __init__(self, scene, system, batched=False, record=None, chunk=256,
-                 capacity_multiplier=1.5, pair_multiplier=None, relist=False):
+                 capacity_multiplier=1.5, pair_multiplier=None, relist=False, near_walls=True):
         """relist: a system that already ran (step > 0, with pair lists) keeps its lists and
         their capacity, so a resumed run continues bit-exactly; relist=True lays them out anew
         at this Simulation's capacity (a test starting from a material: else its first
-        rebuild would change every list's size and compile the time loop a second time)."""
+        rebuild would change every list's size and compile the time loop a second time).
+        near_walls: evaluate the walls against the bodies within reach of them only (kept
+        with the pair lists); False: every body against every wall, each step."""
         self.scene, self.batched, self.record, self.chunk = scene, batched, record, int(chunk)
         self._run, self._init, self._refresh = _compiled(scene, record, self.chunk, batched)
         systems = _batched(system, batched)
@@ -166,6 +189,8 @@ class Simulation:
         xs, rs = systems.bodies.position, systems.bodies.radius
         self.nbrs = [f.allocate(xs) for f in self.finders]
         self.rebuilds, self.reallocations = 0, 0
+        w = systems.walls
+        self.wall_capacity = None if near_walls and (w.n_planes or w.n_cylinders) else 0   # 0: off
         resumed = int(systems.step[0]) > 0 and all(p.idx.shape[-1] for p in systems.pairs)
         if resumed and not relist:
             # a saved run (checkpoint, material): its lists and x_ref are still valid, and
@@ -179,7 +204,7 @@ class Simulation:
         # keep any history the caller supplied
         pairs = tuple(remap(old, idx) if old.idx.shape[-1] else new
                       for old, idx, new in zip(systems.pairs, idxs, pairs))
-        systems = systems.replace(pairs=pairs, x_ref=xs)
+        systems = self._wall_list(systems.replace(pairs=pairs, x_ref=xs))
         self.systems = self._init(systems) if not int(systems.step[0]) else systems
 
     def adopt(self, systems):
@@ -187,7 +212,27 @@ class Simulation:
         each list's size, as the run that saved them did (list size = capacity)."""
         for f, p in zip(self.finders, systems.pairs):
             f.capacity = int(p.idx.shape[-1])
+        if self.wall_capacity != 0:
+            self.wall_capacity = int(systems.wall_near.shape[-1]) or None
+            if self.wall_capacity is None:          # saved without a near-wall list
+                systems = self._wall_list(systems)
         self.systems = systems
+
+    def _wall_list(self, systems):
+        """Systems with a fresh near-wall list (every body within WALL_MARGIN skins of a
+        wall) and the wall positions it was built at. The list keeps headroom and grows when
+        outgrown, like the pair lists (a new size recompiles the time loop)."""
+        if self.wall_capacity == 0:
+            return systems
+        margin = WALL_MARGIN * self.scene.skin
+        cap = self.wall_capacity or 8
+        idx, count, ref = _near_walls(systems, margin, cap)
+        need = int(np.asarray(count).max())
+        if self.wall_capacity is None or need > cap:
+            grown = max(int(np.ceil(need * 1.5)) + 16, 2 * cap if self.wall_capacity else 0)
+            self.wall_capacity = min(grown, systems.bodies.position.shape[1])
+            idx, count, ref = _near_walls(systems, margin, self.wall_capacity)
+        return systems.replace(wall_near=idx, wall_ref=ref)
 
     # -- neighbor maintenance -------------------------------------------------------------
     def _bridges(self, k, systems, extra=None):
@@ -227,7 +272,7 @@ class Simulation:
                 idx, _ = f.compact(xs, rs, new, grow=True, keep=keep)
                 self.reallocations += 1
             pairs.append(remap(self.systems.pairs[k], idx))
-        self.systems = self.systems.replace(pairs=tuple(pairs), x_ref=xs)
+        self.systems = self._wall_list(self.systems.replace(pairs=tuple(pairs), x_ref=xs))
         self.rebuilds += 1
 
     def apply(self, fn, *member_args):
@@ -247,7 +292,9 @@ class Simulation:
         """Advance n_steps. Returns the recorded pytree (numpy, (steps, batch, ...)) or None.
         checkpoint: an HDF5 path written every `checkpoint_every` steps and at the end."""
         done, records = 0, []
-        fresh = True
+        # False: a guard failing on the very first step rebuilds once before it counts as a
+        # body too fast (the host may have moved walls or bodies since the last rebuild)
+        fresh = False
         t0, last_print, last_ckpt = time.time(), 0.0, 0
         while done < n_steps:
             n = min(self.chunk, n_steps - done)

@@ -121,3 +121,33 @@ def test_wet_bridges_stay_in_the_contact_range_list_until_they_rupture():
     assert pairs == near | wet0 and wet == wet0
     sim.run(1)
     assert state(sim)[1] == wet0
+
+
+def test_near_wall_list_gives_the_trajectory_of_every_body_against_every_wall():
+    """Walls are evaluated only against the bodies within reach of them (Simulation's near-wall
+    list). Frictional walls (shear history in play) start 3 skins away from a resting cloud
+    and close in by 5 skins: the first list is empty and nothing moves until a wall arrives,
+    so only the wall-travel guard can renew the list in time. The run must match the one
+    that evaluates every body against every wall, up to round-off amplified by the packing
+    (the wall forces are summed over fewer rows)."""
+    from jaxdem.bodies import box_walls
+    skin = 6e-4
+    sc, s = packing(n=150, porosity=0.68, velocity=0.0, seed=3, dt=2e-6, skin=skin)
+    lo = np.asarray(s.walls.point).min(0) - 3 * skin
+    hi = np.asarray(s.walls.point).max(0) + 3 * skin
+    w = box_walls(lo, hi, emod=5e8, krat=1.0, fric=0.3)
+    v = 1.0 * np.asarray(w.normal)                      # inward normals: every wall closes in at 1 m/s
+    s = s.replace(walls=w.replace(velocity=jnp.asarray(v)))
+    a = Simulation(sc, s, chunk=50)
+    b = Simulation(sc, s, chunk=50, near_walls=False)
+    assert a.system.wall_near.shape[-1] > 0 and b.system.wall_near.shape[-1] == 0
+    assert (np.asarray(a.system.wall_near) == s.bodies.n).all()    # nobody within reach yet
+    a.run(1500)
+    b.run(1500)
+    xa, xb = np.asarray(a.system.bodies.position), np.asarray(b.system.bodies.position)
+    moved = np.abs(xb - np.asarray(s.bodies.position)).max(1) > 1e-6
+    assert moved.sum() > 10                             # the walls reached the cloud
+    assert float(b.system.energy.slip) > 0              # wall friction did work
+    assert np.abs(xa - xb).max() < 1e-9                 # 1e-7 of a grain diameter
+    fa, fb = np.asarray(a.system.walls.plane_force), np.asarray(b.system.walls.plane_force)
+    np.testing.assert_allclose(fa, fb, rtol=1e-6, atol=1e-6 * np.abs(fb).max() + 1e-12)

@@ -204,3 +204,40 @@ def cylinder_vessel(center, radius, height, emod, krat=0.0, fric=0.0, oversize=1
     cyl = [dict(center=c, axis=[0, 0, 1.0], radius=radius, half_height=oversize * h2, emod=emod,
                 krat=krat, fric=fric)]
     return make_walls(planes, cyl, dtype)
+
+
+# -- which bodies can reach a wall (the per-step wall kernels evaluate only those) ---------
+
+def wall_offsets(w: Walls):
+    """Where the walls stand, for the rebuild guard: (plane offsets point . normal (P,),
+    cylinder centres (C,3), cylinder radii (C,)). Walls only translate (and cylinders change
+    radius), so these say how far each has moved."""
+    return (jnp.sum(w.point * w.normal, -1), w.center, w.radius)
+
+
+def wall_travel(w: Walls, ref):
+    """Largest distance any wall surface has moved since `ref` = wall_offsets(then) (m)."""
+    off, center, radius = wall_offsets(w)
+    t = jnp.zeros((), w.point.dtype)
+    if w.n_planes:
+        t = jnp.maximum(t, jnp.max(jnp.abs(off - ref[0])))
+    if w.n_cylinders:
+        shift = jnp.sqrt(jnp.sum((center - ref[1]) ** 2, -1))
+        t = jnp.maximum(t, jnp.max(shift + jnp.abs(radius - ref[2])))
+    return t
+
+
+def min_wall_gap(x, r, w: Walls):
+    """(N,) the smallest surface gap of each ball to any wall (m; negative in contact or
+    behind a wall), from the walls' unbounded surfaces: a ball beyond a wall's extent gets
+    a gap too small, never too large, so a selection by it misses nobody."""
+    gap = jnp.full(r.shape, jnp.inf, x.dtype)
+    if w.n_planes:
+        s = jnp.sum((x[:, None, :] - w.point[None]) * w.normal[None], -1)
+        gap = jnp.minimum(gap, jnp.min(s - r[:, None], 1))
+    if w.n_cylinders:
+        rel = x[:, None, :] - w.center[None]
+        z = jnp.sum(rel * w.axis[None], -1)
+        rr = jnp.sqrt(jnp.sum((rel - z[..., None] * w.axis[None]) ** 2, -1))
+        gap = jnp.minimum(gap, jnp.min(w.radius[None] - rr - r[:, None], 1))
+    return gap

@@ -122,13 +122,16 @@ def _bond_contacts(inter, params, blist, b, dt):
     return ContactSums(f, m, stiff, load, e, z, z, z, e), blist.replace(state=state)
 
 
-def _plane_geometry(b, w):
+def _plane_geometry(b, w, real=None):
+    """Ball-plane kinematics on the (N, P) grid; real (N,) bool masks padding rows."""
     rel = b.position[:, None, :] - w.point[None]
     s = jnp.sum(rel * w.normal[None], -1)
     u = jnp.sum(rel * w.axis_u[None], -1)
     v = jnp.sum(rel * w.axis_v[None], -1)
     r = b.radius[:, None]
     inside = (jnp.abs(u) <= w.half_u[None]) & (jnp.abs(v) <= w.half_v[None])
+    if real is not None:
+        inside = inside & real[:, None]
     valid = inside & (s > 0)
     gap = s - r
     n = jnp.broadcast_to(w.normal[None], rel.shape)
@@ -140,7 +143,7 @@ def _plane_geometry(b, w):
     return ContactGeometry(n, gap, xc, vrel, xc - w.point[None], arm2, valid), v_wall, crossed
 
 
-def _cylinder_geometry(b, w):
+def _cylinder_geometry(b, w, real=None):
     rel = b.position[:, None, :] - w.center[None]
     z = jnp.sum(rel * w.axis[None], -1)
     radial = rel - z[..., None] * w.axis[None]
@@ -149,6 +152,8 @@ def _cylinder_geometry(b, w):
     rc = w.radius[None]
     r = b.radius[:, None]
     inside = jnp.abs(z) <= w.half_height[None]
+    if real is not None:
+        inside = inside & real[:, None]
     valid = inside & (rr < rc) & (rr > 0)
     gap = (rc - rr) - r
     n = -rhat
@@ -208,13 +213,14 @@ def evaluate_contacts(scene, system, dt):
     crossed = jnp.zeros((b.n,), bool)
     power = jnp.zeros((), dtype)
     plane_hist, cyl_hist = system.plane_history, system.cyl_history
+    near = system.wall_near if system.wall_near.shape[-1] else None
     if w.n_planes:
         with jax.named_scope("plane_walls"):
-            w, s, plane_hist, p, cr = _planes(b, w, plane_hist, dt, scene.skin)
+            w, s, plane_hist, p, cr = _near_walls(_planes, b, w, plane_hist, dt, scene.skin, near)
         sums, power, crossed = sums + s, power + p, crossed | cr
     if w.n_cylinders:
         with jax.named_scope("cylinder_walls"):
-            w, s, cyl_hist, p, cr = _cylinders(b, w, cyl_hist, dt, scene.skin)
+            w, s, cyl_hist, p, cr = _near_walls(_cylinders, b, w, cyl_hist, dt, scene.skin, near)
         sums, power, crossed = sums + s, power + p, crossed | cr
     system = system.replace(pairs=tuple(new_pairs), bonds=tuple(new_bonds), walls=w,
                             plane_history=plane_hist,
@@ -222,8 +228,29 @@ def evaluate_contacts(scene, system, dt):
     return system, sums, power, crossed
 
 
-def _planes(b, w, hist, dt, near_gap):
-    geom, v_wall, crossed = _plane_geometry(b, w)
+def _near_walls(kernel, b, w, hist, dt, near_gap, near):
+    """A wall kernel on the bodies `near` (K,) only (empty slots N; None: on all bodies):
+    their rows are gathered, evaluated and scattered back. A body left out has no wall
+    contact, so its force is zero and its history stays zero (Simulation keeps `near`
+    valid: every body within reach of a wall until the next rebuild)."""
+    if near is None:
+        return kernel(b, w, hist, dt, near_gap)
+    n = b.n
+    rows = jnp.clip(near, 0, n - 1)
+    take = lambda a: a[rows]
+    w, s, h, p, cr = kernel(jax.tree_util.tree_map(take, b), w, jax.tree_util.tree_map(take, hist),
+                            dt, near_gap, near < n)
+    put = lambda full, part: full.at[near].set(part, mode="drop")
+    add = lambda part: jnp.zeros((n,) + part.shape[1:], part.dtype).at[near].add(part, mode="drop")
+    s = s.replace(force=add(s.force), moment=add(s.moment), stiffness=add(s.stiffness),
+                  load=add(s.load))
+    hist = jax.tree_util.tree_map(put, hist, h)
+    crossed = jnp.zeros((n,), bool).at[near].set(cr, mode="drop")
+    return w, s, hist, p, crossed
+
+
+def _planes(b, w, hist, dt, near_gap, real=None):
+    geom, v_wall, crossed = _plane_geometry(b, w, real)
     res = _wall_contacts(geom, hist, b, w.plane_emod, w.plane_krat, w.plane_fric, dt, near_gap)
     kn_active = jnp.where(res.active, res.stiffness_n, 0.0)
     w = w.replace(plane_force=-jnp.sum(res.force, 0), plane_kn=jnp.sum(kn_active, 0))
@@ -231,8 +258,8 @@ def _planes(b, w, hist, dt, near_gap):
             jnp.any(crossed, 1))
 
 
-def _cylinders(b, w, hist, dt, near_gap):
-    geom, v_wall, rhat, crossed = _cylinder_geometry(b, w)
+def _cylinders(b, w, hist, dt, near_gap, real=None):
+    geom, v_wall, rhat, crossed = _cylinder_geometry(b, w, real)
     res = _wall_contacts(geom, hist, b, w.cyl_emod, w.cyl_krat, w.cyl_fric, dt, near_gap)
     kn_active = jnp.where(res.active, res.stiffness_n, 0.0)
     w = w.replace(cyl_force=-jnp.sum(res.force, 0),

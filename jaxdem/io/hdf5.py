@@ -35,7 +35,9 @@ def load_tree(path, like, group="state"):
         g = f[group]
         n = int(g.attrs["n_leaves"])
         if n != len(leaves):
-            raise ValueError(f"{path}:{group} holds {n} arrays, the template has {len(leaves)}")
+            raise ValueError(f"{path}:{group} holds {n} arrays, the template has {len(leaves)}: "
+                             "it was written with another state layout (an older jaxdem or "
+                             "another scene); regenerate it")
         new = [jnp.asarray(g[f"leaf_{k:04d}"][()]) for k in range(n)]
     return jax.tree_util.tree_unflatten(treedef, new)
 

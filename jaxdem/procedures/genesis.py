@@ -526,7 +526,8 @@ def remove_bodies(system, keep):
         bodies=jax.tree_util.tree_map(take, system.bodies), pairs=pairs, bonds=tuple(bonds),
         plane_history=jax.tree_util.tree_map(take, system.plane_history),
         cyl_history=jax.tree_util.tree_map(take, system.cyl_history),
-        x_ref=take(system.x_ref), stiffness=take(system.stiffness), load=take(system.load))
+        x_ref=take(system.x_ref), stiffness=take(system.stiffness), load=take(system.load),
+        wall_near=jnp.zeros((0,), jnp.int32))     # its indices are stale: the driver rebuilds it
 
 
 # -- measurement --------------------------------------------------------------------------
