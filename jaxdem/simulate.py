@@ -214,23 +214,26 @@ class Simulation:
             f.capacity = int(p.idx.shape[-1])
         if self.wall_capacity != 0:
             self.wall_capacity = int(systems.wall_near.shape[-1]) or None
-            if self.wall_capacity is None:          # saved without a near-wall list
-                systems = self._wall_list(systems)
+        if not systems.wall_near.shape[-1] or self.wall_capacity == 0:
+            systems = self._wall_list(systems)      # none saved, or switched off
         self.systems = systems
 
     def _wall_list(self, systems):
         """Systems with a fresh near-wall list (every body within WALL_MARGIN skins of a
-        wall) and the wall positions it was built at. The list keeps headroom and grows when
-        outgrown, like the pair lists (a new size recompiles the time loop)."""
-        if self.wall_capacity == 0:
-            return systems
+        wall) and the wall positions it was built at. The list keeps headroom and grows at
+        least 2x when outgrown (a new size recompiles the time loop). It starts at no less
+        than a quarter of the bodies: a packing that spreads out to its walls (a calming
+        cloud) would otherwise outgrow it again and again."""
+        if self.wall_capacity == 0:                 # off: every body against every wall
+            return systems.replace(wall_near=systems.wall_near[..., :0])
         margin = WALL_MARGIN * self.scene.skin
         cap = self.wall_capacity or 8
         idx, count, ref = _near_walls(systems, margin, cap)
         need = int(np.asarray(count).max())
         if self.wall_capacity is None or need > cap:
-            grown = max(int(np.ceil(need * 1.5)) + 16, 2 * cap if self.wall_capacity else 0)
-            self.wall_capacity = min(grown, systems.bodies.position.shape[1])
+            n = systems.bodies.position.shape[1]
+            grown = max(int(np.ceil(need * 1.5)) + 16, 2 * cap if self.wall_capacity else n // 4)
+            self.wall_capacity = min(grown, n)
             idx, count, ref = _near_walls(systems, margin, self.wall_capacity)
         return systems.replace(wall_near=idx, wall_ref=ref)
 

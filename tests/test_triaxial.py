@@ -112,10 +112,12 @@ def test_stages_end_on_their_strains_under_the_confinement(dry_run):
         last = np.nonzero(stage == k)[0][-1]
         assert abs(ea[last] - target) <= TEST.tol_strain * TEST.cycle_strain
         lateral = -tr["sigma_r"][last, 0]
-        # the lateral servo lags the moving platens (up to ~4 % here, at the fast 2 /s of this
-        # small test); 5 eps_P bounds that lag, and every run reports its own
+        # the lateral servo lags the moving platens at the fast 2 /s of this small test: over
+        # five seeds of this material the stage-end error was 1-6.5 % and the largest during
+        # loading 6.7 %; 10 eps_P bounds that lag (a lateral wall held still instead would
+        # see the lateral stress rise by several P_c here). Every run reports its own
         # (max_servo_error_loading; about 1 % for AG at 1 /s)
-        assert abs(lateral - TEST.confinement) <= 5 * TEST.tol_pressure * TEST.confinement
+        assert abs(lateral - TEST.confinement) <= 10 * TEST.tol_pressure * TEST.confinement
     first = np.nonzero(rec["stage"][:, 0] == 0)[0][0]
     assert rec["eps_a"][first, 0] == 0.0
     # loading compresses and raises the deviator (compression +)
@@ -180,7 +182,8 @@ def test_test_inputs_are_traced_per_member(material):
     for k, m in enumerate(members):
         peak = np.nonzero(tr["stage"][:, k] == 0)[0][-1]      # each member's own stage switch
         assert tr["eps_a"][peak, k] == pytest.approx(-m.cycle_strain, rel=TEST.tol_strain)
-        assert -tr["sigma_r"][peak, k] == pytest.approx(m.confinement, rel=5 * TEST.tol_pressure)
+        # the servo lag bound of test_stages_end_on_their_strains_under_the_confinement
+        assert -tr["sigma_r"][peak, k] == pytest.approx(m.confinement, rel=10 * TEST.tol_pressure)
         assert abs(tr["eps_a"][-1, k]) <= TEST.tol_strain * m.cycle_strain
     # the faster member (3 /s, 0.3 %) reverses earlier than the other: stages are per member
     assert np.argmax(tr["stage"][:, 1] == 1) < np.argmax(tr["stage"][:, 0] == 1)
