@@ -31,7 +31,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--capacities", type=float, nargs="+", default=[2.0, 1.25])
     ap.add_argument("--repeats", type=int, default=2)
-    ap.add_argument("--material", default=os.path.join(ROOT, "runs", "ag_all2", "materials", "ag",
+    ap.add_argument("--material", default=os.path.join(ROOT, "runs", "ag_all", "materials", "ag",
                                                        "material.h5"))
     args = ap.parse_args()
     t0, load0 = time.perf_counter(), "%.1f" % os.getloadavg()[0]
