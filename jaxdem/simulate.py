@@ -57,14 +57,15 @@ def guard_ok(scene, system):
 WALL_MARGIN = 2.0
 
 
-@partial(jax.jit, static_argnums=(2,))
-@partial(jax.vmap, in_axes=(0, None, None))
-def _near_walls(s, margin, capacity):
+@partial(jax.jit, static_argnums=(4,))
+@partial(jax.vmap, in_axes=(0, 0, 0, None, None))
+def _near_walls(x, r, walls, margin, capacity):
     """Bodies with a wall gap below `margin` in `capacity` slots (empty slots N), their
-    count, and where the walls stand (per batch member)."""
-    near = min_wall_gap(s.bodies.position, s.bodies.radius, s.walls) < margin
+    count, and where the walls stand (per batch member). Only positions, radii and walls go
+    in, so a pair list changing size does not recompile it."""
+    near = min_wall_gap(x, r, walls) < margin
     idx = jnp.nonzero(near, size=capacity, fill_value=near.shape[0])[0]
-    return idx.astype(jnp.int32), jnp.sum(near), wall_offsets(s.walls)
+    return idx.astype(jnp.int32), jnp.sum(near), wall_offsets(walls)
 
 
 @lru_cache(maxsize=None)
@@ -228,13 +229,14 @@ class Simulation:
             return systems.replace(wall_near=systems.wall_near[..., :0])
         margin = WALL_MARGIN * self.scene.skin
         cap = self.wall_capacity or 8
-        idx, count, ref = _near_walls(systems, margin, cap)
+        args = (systems.bodies.position, systems.bodies.radius, systems.walls, margin)
+        idx, count, ref = _near_walls(*args, cap)
         need = int(np.asarray(count).max())
         if self.wall_capacity is None or need > cap:
             n = systems.bodies.position.shape[1]
             grown = max(int(np.ceil(need * 1.5)) + 16, 2 * cap if self.wall_capacity else n // 4)
             self.wall_capacity = min(grown, n)
-            idx, count, ref = _near_walls(systems, margin, self.wall_capacity)
+            idx, count, ref = _near_walls(*args, self.wall_capacity)
         return systems.replace(wall_near=idx, wall_ref=ref)
 
     # -- neighbor maintenance -------------------------------------------------------------
