@@ -36,7 +36,7 @@ jax.config.update("jax_enable_x64", True)
 
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
-from bench_common import run_header  # noqa: E402  (benchmarks/ is the script's folder)
+from bench_common import run_header, run_meta  # noqa: E402  (benchmarks/ is the script's folder)
 
 from jaxdem.bodies import make_spheres  # noqa: E402
 from jaxdem.procedures.compress import CompressConfig, build  # noqa: E402
@@ -619,39 +619,6 @@ def write_plot(path, impact_rows, comp_rows, floor=None):
     fig.tight_layout()
     fig.savefig(path, dpi=130)
     plt.close(fig)
-
-
-def _git(*a):
-    import subprocess
-    try:
-        return subprocess.run(["git", *a], cwd=ROOT, capture_output=True, text=True,
-                              timeout=20).stdout.rstrip("\n")
-    except Exception:
-        return ""
-
-
-def _engine_state():
-    """(commit, engine files that differ from it)."""
-    return (_git("rev-parse", "--short", "HEAD"),
-            [ln[3:] for ln in _git("status", "--porcelain", "--", "jaxdem").splitlines() if ln])
-
-
-# the engine as this process loaded it: results belong to that tree, not to the one on
-# disk when the script ends (the engine may be edited while a long benchmark runs)
-_ENGINE_AT_START = _engine_state()
-
-
-def run_meta(t_start, load_before):
-    """Machine, jax, the git revision and modified engine files when the script started, and
-    whether the engine on disk changed before it ended."""
-    import platform
-    head, dirty = _ENGINE_AT_START
-    return dict(machine=f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPU cores, "
-                        f"{jax.devices()[0].platform}",
-                jax=jax.__version__, git_head=head, engine_files_modified=dirty,
-                engine_changed_during_run=_engine_state() != _ENGINE_AT_START,
-                total_s=time.perf_counter() - t_start,
-                load_before=load_before, load_after="%.1f" % os.getloadavg()[0])
 
 
 def _clean(o):

@@ -1,7 +1,10 @@
 """Shared pieces of the benchmark scripts."""
 import os
+import time
 
-RESULTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
+HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(HERE)
+RESULTS = os.path.join(HERE, "results")
 
 
 def write_report(name, lines):
@@ -34,3 +37,38 @@ def specimen(path, n=1, cfg=None):
     scene, system, mcfg, _ = load_material(path, cfg)
     systems = jax.tree_util.tree_map(lambda a: jnp.stack([a] * n), system)
     return scene, systems, mcfg, material_regions(mcfg, system.walls)
+
+
+def _git(*a):
+    import subprocess
+    try:
+        return subprocess.run(["git", *a], cwd=ROOT, capture_output=True, text=True,
+                              timeout=20).stdout.rstrip("\n")
+    except Exception:
+        return ""
+
+
+def _engine_state():
+    """(commit, engine files that differ from it)."""
+    return (_git("rev-parse", "--short", "HEAD"),
+            [ln[3:] for ln in _git("status", "--porcelain", "--", "jaxdem").splitlines() if ln])
+
+
+# the engine as this process loaded it: results belong to that tree, not to the one on
+# disk when the script ends (the engine may be edited while a long benchmark runs)
+_ENGINE_AT_START = _engine_state()
+
+
+def run_meta(t_start, load_before):
+    """Machine, jax, the git revision and modified engine files when the script started, and
+    whether the engine on disk changed before it ended."""
+    import platform
+
+    import jax
+    head, dirty = _ENGINE_AT_START
+    return dict(machine=f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPU cores, "
+                        f"{jax.devices()[0].platform}",
+                jax=jax.__version__, git_head=head, engine_files_modified=dirty,
+                engine_changed_during_run=_engine_state() != _ENGINE_AT_START,
+                total_s=time.perf_counter() - t_start,
+                load_before=load_before, load_after="%.1f" % os.getloadavg()[0])

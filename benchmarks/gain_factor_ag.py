@@ -23,14 +23,11 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from accuracy import run_meta            # noqa: E402
-from bench_common import run_header, write_report  # noqa: E402
+from bench_common import ROOT, run_header, run_meta, write_report  # noqa: E402
 from jaxdem.measure.response import gain_factor, gain_factor_curve  # noqa: E402
 from jaxdem.procedures.genesis import load_material_config, run_genesis, with_packing  # noqa: E402
 from jaxdem.procedures.triaxial import load_triaxial_config, run_triaxial  # noqa: E402
 
-HERE = os.path.dirname(os.path.abspath(__file__))
-ROOT = os.path.join(HERE, "..")
 
 
 def case(name, fric_ca, out):

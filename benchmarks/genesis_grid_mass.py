@@ -25,14 +25,11 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from accuracy import run_meta            # noqa: E402
-from bench_common import run_header, write_report  # noqa: E402
+from bench_common import HERE, ROOT, run_header, run_meta, write_report  # noqa: E402
 from jaxdem.procedures import triaxial as T  # noqa: E402
 from jaxdem.procedures.genesis import (Genesis, Member, load_material_config, material_report,  # noqa: E402
                                        member_system, with_packing)
 
-HERE = os.path.dirname(os.path.abspath(__file__))
-ROOT = os.path.join(HERE, "..")
 CFG = os.path.join(ROOT, "configs", "materials", "ag_ss20.toml")
 TEST = os.path.join(ROOT, "configs", "triaxial", "ag_ss20_dry.toml")
 STORE = os.path.join(HERE, "_work", "genesis_grid_mass.json")

@@ -23,7 +23,9 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np  # noqa: E402
 
 from jaxdem.measure import vessel_regions  # noqa: E402
-from bench_common import write_report  # noqa: E402
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from bench_common import run_header, run_meta, write_report  # noqa: E402
+from genesis_stress_profile import section_profile  # noqa: E402
 from jaxdem.procedures.genesis import (Genesis, Member, load_material_config, material_report,  # noqa: E402
                                        member_system, with_packing)
 
@@ -38,15 +40,16 @@ def main():
     cfg = with_packing(load_material_config(CFG), regions="current")   # the other is computed below
     p = cfg.packing
     members = [Member(seed, p.fric_ca, p.pressure) for seed in args.seeds]
-    t0 = time.perf_counter()
+    t0, load0 = time.perf_counter(), "%.1f" % os.getloadavg()[0]
     rows = []
     for m in members:
         gen = Genesis(cfg, [m], progress=False)
         gen.run()
         st = member_system(gen.sim.systems, 0)
         nominal = material_report(gen.scene, st, vessel_regions(*cfg.vessel.shape().bounds()))
+        bands, _, section, wall = section_profile(gen.scene, st)
         rows.append(dict(material_report(gen.scene, st, gen.regions), deleted=int(gen.deleted.sum()),
-                         nominal=nominal))
+                         nominal=nominal, section=section / wall, core=bands[-1] / wall))
         print(m.seed, rows[-1]["porosity"], flush=True)
     wall_s = time.perf_counter() - t0
     ratio = np.array([r["measured_mean_stress_Pa"] / r["wall_mean_stress_Pa"] for r in rows])
@@ -54,23 +57,29 @@ def main():
     por = np.array([r["porosity"] for r in rows])
     por_n = np.array([r["nominal"]["porosity"] for r in rows])
     con = np.array([r["contacts_grain-grain"] for r in rows])
-    lines = ["# AG genesis: scatter over seeds", "",
+    sec = np.array([r["section"] for r in rows])
+    core = np.array([r["core"] for r in rows])
+    lines = ["# AG genesis: scatter over seeds", "", run_header(run_meta(t0, load0)), "",
              f"`python benchmarks/genesis_seeds.py --seeds {' '.join(map(str, args.seeds))}`: "
              f"{len(members)} specimens, {wall_s:.0f} s in all on this 2-core CPU including "
              "compilation.", "",
              "Spheres from the final specimen (`packing.regions = \"current\"`) and, "
              "in the last two columns, from the nominal vessel (`\"nominal\"`, the default), "
-             "on the same specimens.", "",
+             "on the same specimens. Section / wall: the traction on plane sections over the "
+             "wall stress (genesis_stress_profile.py; = 1 in static equilibrium, whatever the "
+             "stress field), and its part more than 30 mm from every side wall (core).", "",
              "| seed | grains | porosity | dry hill contacts | measured / wall mean stress | steps "
-             "| porosity (nominal spheres) | measured / wall (nominal spheres) |",
-             "|---:|---:|---:|---:|---:|---:|---:|---:|"]
+             "| porosity (nominal spheres) | measured / wall (nominal spheres) | section / wall "
+             "| core section / wall |",
+             "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for m, r, q, qn in zip(members, rows, ratio, ratio_n):
         lines.append(f"| {m.seed} | {r['n_grains']} | {r['porosity']:.4f} | {r['contacts_grain-grain']} | "
-                     f"{q:.3f} | {r['steps']} | {r['nominal']['porosity']:.4f} | {qn:.3f} |")
+                     f"{q:.3f} | {r['steps']} | {r['nominal']['porosity']:.4f} | {qn:.3f} | "
+                     f"{r['section']:.4f} | {r['core']:.3f} |")
     sd = lambda a: f"{a.mean():.3f} ± {a.std(ddof=1):.3f}"
     lines += [f"| mean ± s.d. | | {por.mean():.4f} ± {por.std(ddof=1):.4f} | {con.mean():.0f} ± "
               f"{con.std(ddof=1):.0f} | {sd(ratio)} | | {por_n.mean():.4f} ± {por_n.std(ddof=1):.4f} "
-              f"| {sd(ratio_n)} |",
+              f"| {sd(ratio_n)} | {sd(sec)} | {sd(core)} |",
               "", "memo: porosity 0.379, 1362 contacts, measured = wall mean stress (Fig. 37)."]
     write_report("genesis_seeds.md", lines)
 

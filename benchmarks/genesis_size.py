@@ -24,8 +24,7 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from accuracy import run_meta            # noqa: E402
-from bench_common import run_header, write_report  # noqa: E402
+from bench_common import run_header, run_meta, write_report  # noqa: E402
 from jaxdem.bodies.vessel import vessel_bounds  # noqa: E402
 from jaxdem.measure import vessel_regions  # noqa: E402
 from jaxdem.procedures.genesis import (Genesis, load_material_config, material_report,  # noqa: E402

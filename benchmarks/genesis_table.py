@@ -22,8 +22,7 @@ import jax
 jax.config.update("jax_enable_x64", True)
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from accuracy import run_meta            # noqa: E402
-from bench_common import run_header     # noqa: E402
+from bench_common import run_header, run_meta  # noqa: E402
 from jaxdem.procedures.genesis import load_material_config, run_genesis, with_packing  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))

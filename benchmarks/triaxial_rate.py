@@ -21,13 +21,10 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from accuracy import run_meta            # noqa: E402
-from bench_common import run_header, specimen, write_report  # noqa: E402
+from bench_common import ROOT, run_header, run_meta, specimen, write_report  # noqa: E402
 from jaxdem.procedures import triaxial as T  # noqa: E402
 from jaxdem.procedures.genesis import load_material_config, run_genesis  # noqa: E402
 
-HERE = os.path.dirname(os.path.abspath(__file__))
-ROOT = os.path.join(HERE, "..")
 
 
 def main():

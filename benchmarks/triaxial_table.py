@@ -19,14 +19,11 @@ import jax
 jax.config.update("jax_enable_x64", True)
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from accuracy import run_meta            # noqa: E402
-from bench_common import run_header     # noqa: E402
+from bench_common import RESULTS, ROOT, run_header, run_meta  # noqa: E402
 from jaxdem.procedures.study import load_study_config, run_study  # noqa: E402
 from jaxdem.procedures.triaxial import load_triaxial_config  # noqa: E402
 
-HERE = os.path.dirname(os.path.abspath(__file__))
-ROOT = os.path.join(HERE, "..")
-OUT = os.path.join(HERE, "results")
+OUT = RESULTS
 
 MEMO = {  # memo §3.1 / Figs. 41-43 (physics.md §9.1 rows 20, 31-33)
     "AG_dry": dict(mr="239", porosity="0.379"),

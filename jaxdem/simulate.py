@@ -59,7 +59,7 @@ WALL_MARGIN = 2.0
 
 @partial(jax.jit, static_argnums=(4,))
 @partial(jax.vmap, in_axes=(0, 0, 0, None, None))
-def _near_walls(x, r, walls, margin, capacity):
+def _find_near_walls(x, r, walls, margin, capacity):
     """Bodies with a wall gap below `margin` in `capacity` slots (empty slots N), their
     count, and where the walls stand (per batch member). Only positions, radii and walls go
     in, so a pair list changing size does not recompile it."""
@@ -213,10 +213,10 @@ class Simulation:
         each list's size, as the run that saved them did (list size = capacity)."""
         for f, p in zip(self.finders, systems.pairs):
             f.capacity = int(p.idx.shape[-1])
-        if self.wall_capacity != 0:
-            self.wall_capacity = int(systems.wall_near.shape[-1]) or None
-        if not systems.wall_near.shape[-1] or self.wall_capacity == 0:
-            systems = self._wall_list(systems)      # none saved, or switched off
+        if self.wall_capacity != 0 and systems.wall_near.shape[-1]:
+            self.wall_capacity = int(systems.wall_near.shape[-1])
+        else:
+            systems = self._wall_list(systems)      # none saved (a fresh one), or switched off
         self.systems = systems
 
     def _wall_list(self, systems):
@@ -230,13 +230,13 @@ class Simulation:
         margin = WALL_MARGIN * self.scene.skin
         cap = self.wall_capacity or 8
         args = (systems.bodies.position, systems.bodies.radius, systems.walls, margin)
-        idx, count, ref = _near_walls(*args, cap)
+        idx, count, ref = _find_near_walls(*args, cap)
         need = int(np.asarray(count).max())
         if self.wall_capacity is None or need > cap:
             n = systems.bodies.position.shape[1]
             grown = max(int(np.ceil(need * 1.5)) + 16, 2 * cap if self.wall_capacity else n // 4)
             self.wall_capacity = min(grown, n)
-            idx, count, ref = _near_walls(*args, self.wall_capacity)
+            idx, count, ref = _find_near_walls(*args, self.wall_capacity)
         return systems.replace(wall_near=idx, wall_ref=ref)
 
     # -- neighbor maintenance -------------------------------------------------------------
