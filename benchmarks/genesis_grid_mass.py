@@ -50,7 +50,7 @@ def one(cfg, test, seed, scale, with_test):
     gen.run()
     rep = material_report(gen.scene, member_system(gen.sim.systems, 0), gen.regions)
     row = dict(seed=seed, scale=scale, porosity=rep["porosity"],
-               contacts=rep["contacts_grain-grain"], grid_contacts=rep["contacts_grain-grid"],
+               contacts=rep["contacts_grain-grain"], grid_contacts=rep.get("contacts_grain-grid", 0),
                grid_energy=rep["grid_strain_energy_J"],
                ratio=rep["measured_mean_stress_Pa"] / rep["wall_mean_stress_Pa"],
                steps=rep["steps"], genesis_s=time.perf_counter() - t0,

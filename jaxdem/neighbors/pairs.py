@@ -30,6 +30,32 @@ from jaxdem.contacts.geometry import PairHistory
 from jaxdem.tree import pytree
 
 
+def _jax_md_lists():
+    """jax-md's `partition` and `space` modules. `import jax_md` runs its package __init__,
+    which imports every module, and rigid_body builds shape constants with eager jax ops on
+    import: 7-11 s on a 2-core CPU, for code we never call. Outside a session that has imported
+    jax_md already, its package is stood in for while these two (and the util/dataclasses
+    they import) load, then taken away, so a later `import jax_md` runs the real __init__
+    and finds these modules loaded."""
+    import sys
+    if "jax_md.partition" in sys.modules:        # loaded, either way
+        return sys.modules["jax_md.partition"], sys.modules["jax_md.space"]
+    if "jax_md" in sys.modules:
+        from jax_md import partition, space
+        return partition, space
+    import importlib.util
+    import types
+    spec = importlib.util.find_spec("jax_md")
+    stand_in = types.ModuleType("jax_md")
+    stand_in.__path__ = list(spec.submodule_search_locations)
+    sys.modules["jax_md"] = stand_in
+    try:
+        from jax_md import partition, space
+    finally:
+        del sys.modules["jax_md"]
+    return partition, space
+
+
 @pytree
 class PairList:
     """idx (2, P) int32 pairs (i, j) with i < j; empty slots hold N. history per slot."""
@@ -160,7 +186,11 @@ class PairFinder:
         # capacity_multiplier sizes jax-md's candidate buffers (they cost only at rebuilds)
         self.pair_multiplier = float(pair_multiplier or capacity_multiplier)
         self.capacity = None
-        from jax_md import partition, space  # heavy import, only where lists are built
+        # a list between two groups (grains and grid balls) starts nearly empty and fills as
+        # they come into contact, about one pair per body of the smaller group: it starts
+        # with room for that, instead of growing (and recompiling the time loop) again and again
+        self.floor = 0
+        partition, space = _jax_md_lists()
 
         self.lo = np.asarray(domain_lo, float)
         self.r_cutoff = float(r_cutoff)
@@ -179,6 +209,8 @@ class PairFinder:
                 self.members = jnp.asarray(np.nonzero(mine)[0].astype(np.int32))
             if a != b:                      # a subset of one group needs no group test
                 g = jnp.asarray(group[mine])
+                smaller = min(int(np.sum(group == a)), int(np.sum(group == b)))
+                self.floor = int(np.ceil(self.pair_multiplier * smaller)) + 8
             n_bodies = len(group)
         partners = None
         if exclude is not None and np.size(exclude):
@@ -262,7 +294,7 @@ class PairFinder:
         if grow or self.capacity is None or need > self.capacity:
             if not grow and self.capacity is not None:
                 return None, True
-            size = max(int(np.ceil(need * self.pair_multiplier)) + 8, 8)
+            size = max(int(np.ceil(need * self.pair_multiplier)) + 8, self.floor, 8)
             if self.capacity is not None:
                 # outgrown (a packing that flows into a grid grows its grain-grid list by
                 # 2x again and again): every new size recompiles the time loop, so grow at
