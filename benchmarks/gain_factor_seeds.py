@@ -29,6 +29,7 @@ from genesis_grid_mass import one  # noqa: E402
 from jaxdem.measure.response import gain_factor  # noqa: E402
 from jaxdem.procedures import triaxial as T  # noqa: E402
 from jaxdem.procedures.genesis import load_material_config  # noqa: E402
+from jaxdem.simulate import free_compiled_if_crowded  # noqa: E402
 
 CASES = {"AG": "ag", "AG_SS20": "ag_ss20"}
 STORE = os.path.join(HERE, "_work", "gain_factor_seeds.json")
@@ -60,7 +61,7 @@ def main():
                 with open(STORE, "w") as fh:
                     json.dump(list(done.values()), fh, indent=1)
             rows[name].append(r)
-            print(json.dumps(r), flush=True)
+            print(json.dumps(r), f"memory maps {free_compiled_if_crowded()}", flush=True)
     meta = run_meta(t0, load0)
     n = len(args.seeds)
     lines = ["# AG gain factor over seeds (memo §3.1: the grid has a negligible effect on MR)", "",

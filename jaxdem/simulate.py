@@ -393,3 +393,27 @@ def rollout(scene, system, n_steps, checkpoint_steps=True):
 def prepare(scene, system, capacity_multiplier=1.5):
     """Build pair lists and initial forces for a single system (for rollout)."""
     return Simulation(scene, system, capacity_multiplier=capacity_multiplier).system
+
+
+def free_compiled_if_crowded(fraction=0.5):
+    """jax.clear_caches() when this process holds more than `fraction` of the kernel's memory
+    maps (vm.max_map_count, 65530 on our machines). Every compiled executable keeps its code
+    mapped and every scene shape compiles its own, so a process that runs many specimens (each
+    seed sizes its lists differently) runs out: LLVM "Cannot allocate memory", then a
+    segfault (a benchmark at its 19th specimen; the test suite before tests/conftest.py
+    cleared after each module). Drivers call it between cases; the next call of a cleared
+    function compiles again. Returns the map count (None where there is no /proc)."""
+    import gc
+    try:
+        with open("/proc/sys/vm/max_map_count") as fh:
+            limit = int(fh.read())
+        with open("/proc/self/maps") as fh:
+            maps = sum(1 for _ in fh)
+    except OSError:                 # not Linux: nothing to measure
+        return None
+    if maps > fraction * limit:
+        jax.clear_caches()
+        gc.collect()
+        with open("/proc/self/maps") as fh:
+            maps = sum(1 for _ in fh)
+    return maps

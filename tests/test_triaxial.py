@@ -335,3 +335,47 @@ def test_grid_mass_scaling_touches_only_the_grid():
     np.testing.assert_allclose(np.asarray(out.bodies.mass), np.asarray(b.mass) * [1, 100, 100], rtol=1e-15)
     np.testing.assert_allclose(np.asarray(out.bodies.inertia), np.asarray(b.inertia) * [1, 100, 100],
                                rtol=1e-15)
+
+
+def test_a_fresh_study_makes_each_material_again_once(tmp_path, monkeypatch):
+    """`jaxdem study --fresh` starts over: a material already on disk is made again, once per
+    study for the first case that uses it (both cases here share it), and without --fresh it
+    is reused. The genesis and the test are stood in for: this checks the decisions only."""
+    from jaxdem.procedures import study as S
+    from jaxdem.procedures import triaxial as T
+    root = os.path.join(os.path.dirname(__file__), "..", "configs")
+    geneses = []
+
+    def fake_genesis(mcfg, mdir, **kw):
+        geneses.append((mdir, kw.get("resume")))
+        raise RuntimeError("genesis called")
+    monkeypatch.setattr("jaxdem.procedures.genesis.run_genesis", fake_genesis)
+    monkeypatch.setattr("jaxdem.procedures.genesis.load_material", lambda *a, **k: (None, None, None, None))
+    cfg = T.load_triaxial_config(os.path.join(root, "triaxial", "ag_dry.toml"))
+    mdir = tmp_path / "mat"
+    mdir.mkdir()
+    (mdir / "material.h5").write_bytes(b"")
+    (mdir / "summary.json").write_text("{}")
+    T.prepare_material(cfg, str(mdir), progress=False)               # on disk: reused
+    assert geneses == []
+    with pytest.raises(RuntimeError, match="genesis called"):
+        T.prepare_material(cfg, str(mdir), progress=False, resume=True, remake=True)
+    assert geneses == [(str(mdir), False)]                             # not resumed either
+
+    calls = []
+
+    def fake_test(t, case_dir, **kw):
+        calls.append(kw["remake_material"])
+        os.makedirs(case_dir, exist_ok=True)
+        with h5py.File(os.path.join(case_dir, "results.h5"), "w") as f:
+            f.create_group("history"), f.create_group("trace")
+        return {"result": {"porosity": 0.4, "resilient_modulus_Pa": 1e8}, "run_time_s": 1.0,
+                "material_time_s": 0.5}, None
+    monkeypatch.setattr(S, "run_triaxial", fake_test)
+    monkeypatch.setattr(S, "write_study_figures", lambda out, names: [])
+    study = S.load_study_config(os.path.join(root, "studies", "ag_all.toml"))
+    S.run_study(study, str(tmp_path / "study"), progress=False, fresh=True)
+    assert calls == [True, True, False, False]   # ag, ag_ss20 made again; the wet cases share them
+    calls.clear()
+    S.run_study(study, str(tmp_path / "study2"), progress=False, fresh=False)
+    assert calls == [False] * 4

@@ -25,6 +25,7 @@ import tomllib
 from jaxdem import validation as V
 from jaxdem.measure.response import gain_factor
 from jaxdem.procedures.triaxial import load_triaxial_config, run_triaxial
+from jaxdem.simulate import free_compiled_if_crowded
 
 
 @dataclasses.dataclass(frozen=True)
@@ -62,7 +63,7 @@ def run_study(cfg: StudyConfig, out_dir, progress=True, fresh=False):
         for n in g:
             if n not in names:
                 raise V.ConfigError(f"study.gain: case '{n}' is not among the cases {names}")
-    results = {}
+    results, made = {}, set()
     for t in tests:
         case_dir = os.path.join(out_dir, t.name)
         done = os.path.join(case_dir, "summary.json")
@@ -73,9 +74,13 @@ def run_study(cfg: StudyConfig, out_dir, progress=True, fresh=False):
                 print(f"[{t.name}] done earlier: {done}", flush=True)
             continue
         mat = os.path.splitext(os.path.basename(t.material_path))[0]
+        # fresh: every material is made again, once, for the first case that uses it
         summary, _ = run_triaxial(t, case_dir, progress=progress, resume=not fresh,
-                                  material_dir=os.path.join(out_dir, "materials", mat))
+                                  material_dir=os.path.join(out_dir, "materials", mat),
+                                  remake_material=fresh and mat not in made)
+        made.add(mat)
         results[t.name] = summary
+        free_compiled_if_crowded()       # a long study must not run out of memory maps
     gains = []
     for grid, nogrid in cfg.gain:
         rg, rn = results[grid]["result"], results[nogrid]["result"]

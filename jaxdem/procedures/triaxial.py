@@ -539,23 +539,24 @@ def scene_for_test(scene, wet: bool):
     return dataclasses.replace(scene, interactions=tuple(inter))
 
 
-def prepare_material(cfg: TriaxialConfig, mdir=None, progress=True, resume=False):
+def prepare_material(cfg: TriaxialConfig, mdir=None, progress=True, resume=False, remake=False):
     """(scene, system, material cfg, material summary): a saved material, or the genesis of
-    a material config into the folder mdir (reused when its material.h5 is already there)."""
+    a material config into the folder mdir (reused when its material.h5 is already there,
+    unless remake: then made again from the start)."""
     from jaxdem.procedures.genesis import load_material, load_material_config, run_genesis
     path = cfg.material_path
     if path.endswith(".h5"):
         scene, system, mcfg, _ = load_material(path)
         return scene, system, mcfg, dict(material=path)
     mcfg = load_material_config(path)
-    done = mdir and os.path.exists(os.path.join(mdir, "material.h5"))
+    done = mdir and os.path.exists(os.path.join(mdir, "material.h5")) and not remake
     if done:
         if progress:
             print(f"[{cfg.name}] using the material in {mdir}", flush=True)
         with open(os.path.join(mdir, "summary.json")) as fh:
             msum = json.load(fh)
     else:
-        msum, _ = run_genesis(mcfg, mdir, progress=progress, resume=resume,
+        msum, _ = run_genesis(mcfg, mdir, progress=progress, resume=resume and not remake,
                               checkpoint_every=20000 if mdir else None)
     if mdir is None:
         raise V.ConfigError("prepare_material: a material config needs an output folder")
@@ -564,15 +565,16 @@ def prepare_material(cfg: TriaxialConfig, mdir=None, progress=True, resume=False
 
 
 def run_triaxial(cfg: TriaxialConfig, out_dir, progress=True, resume=False, members=None,
-                 checkpoint_every=20000, material_dir=None):
+                 checkpoint_every=20000, material_dir=None, remake_material=False):
     """Genesis (or a saved material), then the test: results.h5, summary.json and figures
     in out_dir. The genesis goes to material_dir (default out_dir/material), where a later
-    test of the same material finds it. Resumable: an interrupted run continues from
-    out_dir/checkpoint.h5 (and the genesis from its own checkpoint)."""
+    test of the same material finds it (remake_material: made again all the same).
+    Resumable: an interrupted run continues from out_dir/checkpoint.h5 (and the genesis
+    from its own checkpoint)."""
     t0 = time.time()
     os.makedirs(out_dir, exist_ok=True)
     mdir = material_dir or os.path.join(out_dir, "material")
-    scene, system, mcfg, msum = prepare_material(cfg, mdir, progress, resume)
+    scene, system, mcfg, msum = prepare_material(cfg, mdir, progress, resume, remake_material)
     t_material = time.time() - t0
     members = [default_test_member(cfg.test)] if members is None else list(members)
     wet = any(m.suction > 0 for m in members)
