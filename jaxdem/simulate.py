@@ -400,7 +400,7 @@ def free_compiled_if_crowded(fraction=0.5):
     maps (vm.max_map_count, 65530 on our machines). Every compiled executable keeps its code
     mapped and every scene shape compiles its own, so a process that runs many specimens (each
     seed sizes its lists differently) runs out: LLVM "Cannot allocate memory", then a
-    segfault (a benchmark at its 19th specimen; the test suite before tests/conftest.py
+    segfault (a benchmark at its ninth specimen; the test suite before tests/conftest.py
     cleared after each module). Drivers call it between cases; the next call of a cleared
     function compiles again. Returns the map count (None where there is no /proc)."""
     import gc
