@@ -33,7 +33,6 @@ from jaxdem.procedures import triaxial as T  # noqa: E402
 from jaxdem.procedures.genesis import load_material_config, run_genesis  # noqa: E402
 
 
-
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--multiplier", type=float, default=2.0)

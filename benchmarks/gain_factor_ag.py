@@ -29,7 +29,6 @@ from jaxdem.procedures.genesis import load_material_config, run_genesis, with_pa
 from jaxdem.procedures.triaxial import load_triaxial_config, run_triaxial  # noqa: E402
 
 
-
 def case(name, fric_ca, out):
     """(porosity, MR, genesis s, test s) of one material at mu_CA, tested dry."""
     tcfg = load_triaxial_config(os.path.join(ROOT, "configs", "triaxial", f"{name}_dry.toml"))

@@ -61,7 +61,8 @@ def main():
                 with open(STORE, "w") as fh:
                     json.dump(list(done.values()), fh, indent=1)
             rows[name].append(r)
-            print(json.dumps(r), f"memory maps {free_compiled_if_crowded()}", flush=True)
+            maps = free_compiled_if_crowded()      # ~9,000 maps an AG_SS20 specimen
+            print(json.dumps(r), f"memory maps {maps}", flush=True)
     meta = run_meta(t0, load0)
     n = len(args.seeds)
     lines = ["# AG gain factor over seeds (memo §3.1: the grid has a negligible effect on MR)", "",

@@ -28,7 +28,7 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from bench_common import HERE, write_report  # noqa: E402
-from jaxdem.bodies.vessel import vessel_bounds, wall_stress, stress_invariants  # noqa: E402
+from jaxdem.bodies.vessel import vessel_bounds, wall_stress  # noqa: E402
 from jaxdem.dynamics.forces import contact_forces  # noqa: E402
 from jaxdem.procedures.genesis import load_material, material_regions, material_report  # noqa: E402
 

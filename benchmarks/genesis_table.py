@@ -22,12 +22,10 @@ import jax
 jax.config.update("jax_enable_x64", True)
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from bench_common import run_header, run_meta  # noqa: E402
+from bench_common import HERE, RESULTS, ROOT, run_header, run_meta, write_report  # noqa: E402
 from jaxdem.procedures.genesis import load_material_config, run_genesis, with_packing  # noqa: E402
 
-HERE = os.path.dirname(os.path.abspath(__file__))
-CFG = os.path.join(HERE, "..", "configs", "materials")
-OUT = os.path.join(HERE, "results")
+CFG = os.path.join(ROOT, "configs", "materials")
 WORK = os.path.join(HERE, "_work", "genesis")
 
 RUNS = [("AG", "ag.toml", {}), ("AG_SS20", "ag_ss20.toml", {}),
@@ -66,13 +64,13 @@ def main():
                     help="rewrite genesis.md from genesis.json without running")
     args = ap.parse_args()
     if args.table_only:
-        with open(os.path.join(OUT, "genesis.json")) as fh:
+        with open(os.path.join(RESULTS, "genesis.json")) as fh:
             saved = json.load(fh)
         return write_table(saved["runs"], saved["meta"])
     t_start = time.perf_counter()
     load_before = "%.1f" % os.getloadavg()[0]
     results = {}
-    old = os.path.join(OUT, "genesis.json")
+    old = os.path.join(RESULTS, "genesis.json")
     if args.only and os.path.exists(old):      # rerun one material, keep the others' rows
         with open(old) as fh:
             results = json.load(fh)["runs"]
@@ -90,8 +88,8 @@ def main():
         summary["wall_s"] = time.perf_counter() - t0
         results[name] = summary
     meta = run_meta(t_start, load_before)
-    os.makedirs(OUT, exist_ok=True)
-    with open(os.path.join(OUT, "genesis.json"), "w") as fh:
+    os.makedirs(RESULTS, exist_ok=True)
+    with open(os.path.join(RESULTS, "genesis.json"), "w") as fh:
         json.dump(dict(meta=meta, runs=results), fh, indent=2)
     return write_table(results, meta)
 
@@ -122,9 +120,7 @@ def write_table(results, meta):
         ph = ", ".join(f"{p['phase']} {p['end']} ({p['wall_s']:.0f} s, {p['rebuilds']})"
                        for p in results[n]["phases"])
         lines.append(f"- {n}: {ph}")
-    with open(os.path.join(OUT, "genesis.md"), "w") as fh:
-        fh.write("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    write_report("genesis.md", lines)
 
 
 if __name__ == "__main__":

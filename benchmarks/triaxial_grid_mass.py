@@ -27,7 +27,6 @@ from bench_common import ROOT, run_header, run_meta, specimen, write_report  # n
 from jaxdem.procedures import triaxial as T  # noqa: E402
 
 
-
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--scales", type=float, nargs="+", default=[1.0, 100.0])

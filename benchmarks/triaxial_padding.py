@@ -23,7 +23,6 @@ from bench_common import ROOT, run_header, run_meta, specimen, write_report  # n
 from jaxdem.procedures import triaxial as T  # noqa: E402
 
 
-
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--capacities", type=float, nargs="+", default=[2.0, 1.25])

@@ -26,7 +26,6 @@ from jaxdem.procedures import triaxial as T  # noqa: E402
 from jaxdem.procedures.genesis import load_material_config, run_genesis  # noqa: E402
 
 
-
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--rates", type=float, nargs="+", default=[4.0, 2.0, 1.0, 0.5])

@@ -19,11 +19,9 @@ import jax
 jax.config.update("jax_enable_x64", True)
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from bench_common import RESULTS, ROOT, run_header, run_meta  # noqa: E402
+from bench_common import RESULTS, ROOT, run_header, run_meta, write_report  # noqa: E402
 from jaxdem.procedures.study import load_study_config, run_study  # noqa: E402
 from jaxdem.procedures.triaxial import load_triaxial_config  # noqa: E402
-
-OUT = RESULTS
 
 MEMO = {  # memo §3.1 / Figs. 41-43 (physics.md §9.1 rows 20, 31-33)
     "AG_dry": dict(mr="239", porosity="0.379"),
@@ -90,12 +88,9 @@ def main():
               f"call, whose own wall time was {meta['total_s']:.0f} s.",
               "", "memo: MR of dry AG without grid 239 MPa (goal ±15 %); the grid and moisture raise "
               "σ_d at 1 %; the grid delays dilation onset; the other MR are similar."]
-    os.makedirs(OUT, exist_ok=True)
-    with open(os.path.join(OUT, "triaxial.md"), "w") as fh:
-        fh.write("\n".join(lines) + "\n")
-    with open(os.path.join(OUT, "triaxial.json"), "w") as fh:
+    write_report("triaxial.md", lines)
+    with open(os.path.join(RESULTS, "triaxial.json"), "w") as fh:
         json.dump(dict(meta=meta, summary=summary), fh, indent=2)
-    print("\n".join(lines))
 
 
 if __name__ == "__main__":

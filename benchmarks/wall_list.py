@@ -28,7 +28,6 @@ from jaxdem.procedures.genesis import load_material  # noqa: E402
 from jaxdem.simulate import Simulation   # noqa: E402
 
 
-
 def timed(sim0, steps):
     sim = Simulation(sim0.scene, sim0.system, chunk=500, near_walls=sim0.wall_capacity != 0)
     t = time.perf_counter()

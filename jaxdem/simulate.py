@@ -395,6 +395,14 @@ def prepare(scene, system, capacity_multiplier=1.5):
     return Simulation(scene, system, capacity_multiplier=capacity_multiplier).system
 
 
+def free_compiled():
+    """Drop every compiled executable jax holds (the next call of a jitted function compiles
+    again) and collect them, which unmaps their code."""
+    import gc
+    jax.clear_caches()
+    gc.collect()
+
+
 def free_compiled_if_crowded(fraction=0.5):
     """jax.clear_caches() when this process holds more than `fraction` of the kernel's memory
     maps (vm.max_map_count, 65530 on our machines). Every compiled executable keeps its code
@@ -403,7 +411,6 @@ def free_compiled_if_crowded(fraction=0.5):
     segfault (a benchmark at its ninth specimen; the test suite before tests/conftest.py
     cleared after each module). Drivers call it between cases; the next call of a cleared
     function compiles again. Returns the map count (None where there is no /proc)."""
-    import gc
     try:
         with open("/proc/sys/vm/max_map_count") as fh:
             limit = int(fh.read())
@@ -412,8 +419,7 @@ def free_compiled_if_crowded(fraction=0.5):
     except OSError:                 # not Linux: nothing to measure
         return None
     if maps > fraction * limit:
-        jax.clear_caches()
-        gc.collect()
+        free_compiled()
         with open("/proc/self/maps") as fh:
             maps = sum(1 for _ in fh)
     return maps

@@ -1,10 +1,10 @@
-import gc
-
 import jax
 import pytest
 
 # float64 for validation; float32 systems are made explicitly with dtype=jnp.float32
 jax.config.update("jax_enable_x64", True)
+
+from jaxdem.simulate import free_compiled  # noqa: E402  (after the precision is set)
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -16,5 +16,4 @@ def _free_compiled_code():
     an XLA compile near its end, twice at the same compile (once SIGSEGV, once SIGABRT); with
     it, the maps fall back to about 3,000 after each module and the process stays at 2.7 GB."""
     yield
-    jax.clear_caches()
-    gc.collect()
+    free_compiled()
