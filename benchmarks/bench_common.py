@@ -7,6 +7,16 @@ ROOT = os.path.dirname(HERE)
 RESULTS = os.path.join(HERE, "results")
 
 
+def num(value):
+    """A result value as a float: NaN where the analysis reported it unavailable (None)."""
+    return float("nan") if value is None else float(value)
+
+
+def fmt(value, scale=1.0, digits=1):
+    """A result value scaled and formatted, or 'n/a' where it is unavailable (None)."""
+    return "n/a" if value is None else f"{value * scale:.{digits}f}"
+
+
 def write_report(name, lines):
     """Write the lines of a results file to benchmarks/results/<name> and print them."""
     os.makedirs(RESULTS, exist_ok=True)

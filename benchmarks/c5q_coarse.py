@@ -28,7 +28,7 @@ jax.config.update("jax_enable_x64", True)
 
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from bench_common import ROOT, run_header, run_meta, specimen, write_report  # noqa: E402
+from bench_common import ROOT, fmt, run_header, run_meta, specimen, write_report  # noqa: E402
 from jaxdem.procedures import triaxial as T  # noqa: E402
 from jaxdem.procedures.genesis import load_material_config, run_genesis  # noqa: E402
 
@@ -77,8 +77,8 @@ def main():
              "| wet bridges | memo MR (MPa) | memo porosity |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for name, r, memo, n_memo in zip(("dry", "moist 30 kPa"), res, ("≈332", "≈386"), ("0.284", "0.290")):
         lines.append(f"| C5Q ×{args.multiplier:g} {name} | {r['porosity']:.4f} | "
-                     f"{r['resilient_modulus_Pa'] / 1e6:.0f} | {r['resilient_modulus_slope_Pa'] / 1e6:.0f} | "
-                     f"{r['resilient_modulus_measured_Pa'] / 1e6:.0f} | {r['deviator_at_peak_Pa'] / 1e3:.1f} | "
+                     f"{r['resilient_modulus_Pa'] / 1e6:.0f} | {fmt(r['resilient_modulus_slope_Pa'], 1e-6, 0)} | "
+                     f"{fmt(r['resilient_modulus_measured_Pa'], 1e-6, 0)} | {r['deviator_at_peak_Pa'] / 1e3:.1f} | "
                      f"{r['wet_bridges_start']} | {memo} | {n_memo} |")
     lines += ["", "Not the memo's material: a coarser specimen of the same grading shape. The grading, "
               "vessel and friction of C5Q are not tabulated in the memo (physics.md §9.6: the "

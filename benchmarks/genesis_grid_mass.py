@@ -25,7 +25,7 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from bench_common import HERE, ROOT, run_header, run_meta, write_report  # noqa: E402
+from bench_common import HERE, ROOT, num, run_header, run_meta, write_report  # noqa: E402
 from jaxdem.procedures import triaxial as T  # noqa: E402
 from jaxdem.procedures.genesis import (Genesis, Member, load_material_config, material_report,  # noqa: E402
                                        member_system, with_packing)
@@ -59,8 +59,8 @@ def one(cfg, test, seed, scale, with_test):
         t1 = time.perf_counter()
         tri = T.Triaxial(test, gen.scene, gen.sim.systems, progress=False, regions=gen.regions).run()
         r = T.analyse(tri.trace(), tri.records())
-        row.update(mr=r["resilient_modulus_Pa"] / 1e6, mr_slope=r["resilient_modulus_slope_Pa"] / 1e6,
-                   sd=r["deviator_at_peak_Pa"] / 1e6, onset=r["dilation_onset_strain"] * 100,
+        row.update(mr=r["resilient_modulus_Pa"] / 1e6, mr_slope=num(r["resilient_modulus_slope_Pa"]) / 1e6,
+                   sd=r["deviator_at_peak_Pa"] / 1e6, onset=num(r["dilation_onset_strain"]) * 100,
                    test_s=time.perf_counter() - t1)
     return row
 

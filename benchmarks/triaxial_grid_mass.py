@@ -23,7 +23,7 @@ import jax
 jax.config.update("jax_enable_x64", True)
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from bench_common import ROOT, run_header, run_meta, specimen, write_report  # noqa: E402
+from bench_common import ROOT, fmt, run_header, run_meta, specimen, write_report  # noqa: E402
 from jaxdem.procedures import triaxial as T  # noqa: E402
 
 
@@ -66,8 +66,8 @@ def main():
     for r in rows:
         lines.append(f"| {r['scale']:g} | {r['resilient_modulus_Pa'] / 1e6:.1f} | "
                      f"{(r['resilient_modulus_Pa'] / base['resilient_modulus_Pa'] - 1) * 100:+.2f} % | "
-                     f"{r['resilient_modulus_slope_Pa'] / 1e6:.1f} | {r['deviator_at_peak_Pa'] / 1e6:.4f} | "
-                     f"{r['dilation_onset_strain'] * 100:.3f} | {r['steps']} | {r['wall_s']:.0f} |")
+                     f"{fmt(r['resilient_modulus_slope_Pa'], 1e-6, 1)} | {r['deviator_at_peak_Pa'] / 1e6:.4f} | "
+                     f"{fmt(r['dilation_onset_strain'], 100, 3)} | {r['steps']} | {r['wall_s']:.0f} |")
     write_report("triaxial_grid_mass.md", lines)
 
 

@@ -21,7 +21,7 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from bench_common import ROOT, run_header, run_meta, specimen, write_report  # noqa: E402
+from bench_common import ROOT, fmt, run_header, run_meta, specimen, write_report  # noqa: E402
 from jaxdem.procedures import triaxial as T  # noqa: E402
 from jaxdem.procedures.genesis import load_material_config, run_genesis  # noqa: E402
 
@@ -63,8 +63,8 @@ def main():
         change = (f"{(r['resilient_modulus_Pa'] / nxt['resilient_modulus_Pa'] - 1) * 100:+.2f} %"
                   if nxt else "–")
         lines.append(f"| {r['rate']:g} | {r['inertia']:.2e} | {r['resilient_modulus_Pa'] / 1e6:.1f} | "
-                     f"{change} | {r['resilient_modulus_slope_Pa'] / 1e6:.1f} | "
-                     f"{r['resilient_modulus_measured_Pa'] / 1e6:.1f} | {r['deviator_at_peak_Pa'] / 1e6:.4f} | "
+                     f"{change} | {fmt(r['resilient_modulus_slope_Pa'], 1e-6, 1)} | "
+                     f"{fmt(r['resilient_modulus_measured_Pa'], 1e-6, 1)} | {r['deviator_at_peak_Pa'] / 1e6:.4f} | "
                      f"{r['max_servo_error_loading']:.4f} | {r['steps']} | {r['wall_s']:.0f} |")
     lines += ["", "Goal (issue 5): MR changes by less than 2 % when the rate is halved."]
     write_report("triaxial_rate.md", lines)

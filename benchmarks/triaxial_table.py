@@ -19,7 +19,7 @@ import jax
 jax.config.update("jax_enable_x64", True)
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from bench_common import RESULTS, ROOT, run_header, run_meta, write_report  # noqa: E402
+from bench_common import RESULTS, ROOT, fmt, run_header, run_meta, write_report  # noqa: E402
 from jaxdem.procedures.study import load_study_config, run_study  # noqa: E402
 from jaxdem.procedures.triaxial import load_triaxial_config  # noqa: E402
 
@@ -62,11 +62,11 @@ def main():
              "genesis of its material (s) | test (s) |",
              "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|---:|"]
     for k, r in cases.items():
-        dil = f"{r['dilation_onset_strain'] * 100:.3f}" if r["dilation_reached"] else "not reached"
+        dil = f"{fmt(r['dilation_onset_strain'], 100, 3)}" if r["dilation_reached"] else "not reached"
         lines.append(
             f"| {k} | {r['porosity']:.4f} | {r['resilient_modulus_Pa'] / 1e6:.0f} | "
-            f"{r['resilient_modulus_slope_Pa'] / 1e6:.0f} | {r['resilient_modulus_measured_Pa'] / 1e6:.0f} | "
-            f"{r['resilient_modulus_whole_stage_Pa'] / 1e6:.0f} | {r['deviator_at_peak_Pa'] / 1e6:.3f} | {dil} | "
+            f"{fmt(r['resilient_modulus_slope_Pa'], 1e-6, 0)} | {fmt(r['resilient_modulus_measured_Pa'], 1e-6, 0)} | "
+            f"{fmt(r['resilient_modulus_whole_stage_Pa'], 1e-6, 0)} | {r['deviator_at_peak_Pa'] / 1e6:.3f} | {dil} | "
             f"{r['volumetric_strain_at_peak'] * 100:.3f} | {r['wet_bridges_start']} | "
             f"{MEMO.get(k, {}).get('mr', '–')} | {genesis_s[k]:.0f} | {test_s[k]:.0f} |")
     lines += ["", "MR by the fraction of the deviator removed (secant from the peak, MPa; "
@@ -74,7 +74,7 @@ def main():
               "| case | 10 % | 25 % | 50 % | 100 % |", "|---|---:|---:|---:|---:|"]
     for k, r in cases.items():
         f = r["resilient_modulus"]["by_fraction"]
-        lines.append(f"| {k} | " + " | ".join(f"{f[x] / 1e6:.0f}" for x in ("0.1", "0.25", "0.5", "1.0"))
+        lines.append(f"| {k} | " + " | ".join(fmt(f[x], 1e-6, 0) for x in ("0.1", "0.25", "0.5", "1.0"))
                      + " |")
     lines += ["", "Gain factors (MR with grid / without, at equal porosity; one specimen per case, "
               "so the porosities differ and the ratio is flagged as extrapolated):", ""]

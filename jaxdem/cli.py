@@ -1,29 +1,46 @@
 """Command line: `jaxdem compress [CONFIG] [--out DIR]`, `jaxdem grid-test CONFIG --test srt|asm|mat --out DIR`,
-`jaxdem genesis CONFIG --out DIR [--resume] [--checkpoint-every N]`,
-`jaxdem triaxial CONFIG --out DIR [--material H5] [--resume]`, `jaxdem study CONFIG --out DIR [--fresh]`."""
+`jaxdem genesis CONFIG --out DIR [--resume] [--force] [--checkpoint-every N] [--n-lim N]`,
+`jaxdem triaxial CONFIG --out DIR [--material FILE] [--resume] [--force]`,
+`jaxdem study CONFIG --out DIR [--fresh] [--force]`.
+
+Exit codes: 0 done; 2 bad input (a config, an option or an input file; nothing was run, or
+a saved state does not match what is asked); 3 a phase did not converge (its state saved);
+4 unstable (the failed state saved, the last good checkpoint kept); 5 an output could not be
+written (disk full, ...; the files already there are whole); 130 interrupted by Ctrl-C (the
+state saved at the next chunk boundary: the same command with --resume continues it).
+"""
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
-import tomllib
 
 DEFAULT_COMPRESS = os.path.join(os.path.dirname(__file__), "..", "configs", "compress.toml")
 
+DONE, BAD_INPUT, NOT_CONVERGED, UNSTABLE, WRITE_FAILED, INTERRUPTED = 0, 2, 3, 4, 5, 130
 
-def _load_toml(path):
-    with open(path, "rb") as fh:
-        return tomllib.load(fh)
+
+def _say(msg):
+    print(f"jaxdem: {msg}", file=sys.stderr, flush=True)
+
+
+def _set_precision(name):
+    import jax
+    jax.config.update("jax_enable_x64", name == "float64")
+
+
+def _writable(out):
+    from jaxdem.io.atomic import check_writable
+    check_writable(out)
 
 
 def cmd_compress(args):
-    import jax
+    from jaxdem.config import load_file
     from jaxdem.procedures.compress import CompressConfig, run, write_figure
-    raw = _load_toml(args.config) if args.config else {}
-    cfg = CompressConfig.from_dict(raw.get("compress", raw))
-    if cfg.precision == "float64":
-        jax.config.update("jax_enable_x64", True)
+    cfg = (load_file(args.config, CompressConfig.from_dict) if args.config
+           else CompressConfig.from_dict({}))
+    _writable(args.out)
+    _set_precision(cfg.precision)
     summary, sim, rec = run(cfg, args.out, progress=True)
     fig = write_figure(rec, summary, args.out)
     print()
@@ -34,7 +51,7 @@ def cmd_compress(args):
     print(f"  run time          {summary['run_time_s']:.1f} s")
     print(f"  wrote             {os.path.join(args.out, 'summary.json')}, "
           f"{os.path.join(args.out, 'state.h5')}, {fig}")
-    return 0
+    return DONE
 
 
 def cmd_grid_test(args):
@@ -50,24 +67,18 @@ def cmd_grid_test(args):
     for k in keys:
         print(f"  {k:28s} {out[k]:.6g}")
     print(f"  wrote {os.path.join(args.out, 'summary.json')} and {', '.join(out['figures'])}")
-    return 0
+    return DONE
 
 
 def cmd_genesis(args):
-    import jax
-    from jaxdem.procedures.genesis import GenesisError, load_material_config, run_genesis
+    from jaxdem.procedures.genesis import load_material_config, run_genesis, with_packing
     cfg = load_material_config(args.config)
-    if args.n_lim:
-        from jaxdem.procedures.genesis import with_packing
+    if args.n_lim is not None:
         cfg = with_packing(cfg, n_lim=args.n_lim)
-    if cfg.precision == "float64":
-        jax.config.update("jax_enable_x64", True)
-    try:
-        summary, _ = run_genesis(cfg, args.out, progress=True, resume=args.resume,
-                                 checkpoint_every=args.checkpoint_every)
-    except GenesisError as exc:
-        print(f"jaxdem: genesis failed: {exc}", file=sys.stderr)
-        return 3
+    _writable(args.out)
+    _set_precision(cfg.precision)
+    summary, _ = run_genesis(cfg, args.out, progress=True, resume=args.resume,
+                             checkpoint_every=args.checkpoint_every, force=args.force)
     r = summary["report"]
     print()
     for key in ("n_grains", "n_grid_balls", "porosity", "coordination", "measured_mean_stress_Pa",
@@ -78,66 +89,60 @@ def cmd_genesis(args):
     print(f"  {'run_time_s':28s} {summary['run_time_s']:.1f}")
     print(f"  wrote {os.path.join(args.out, 'material.h5')}, summary.json, "
           f"{', '.join(summary['figures'])}")
-    return 0
-
-
-def _material_precision(path):
-    """Set jax's precision to that of a material config (TOML) or a saved material (.h5)."""
-    import jax
-    if path.endswith(".toml"):
-        from jaxdem.procedures.genesis import load_material_config
-        name = load_material_config(path).precision
-    else:
-        from jaxdem.io.hdf5 import load_attrs
-        raw = json.loads(load_attrs(path, "system")["config_json"])
-        name = raw.get("material", raw).get("precision", "float64")
-    jax.config.update("jax_enable_x64", name == "float64")
+    return DONE
 
 
 def cmd_triaxial(args):
     import dataclasses
-    from jaxdem.procedures.triaxial import TriaxialError, load_triaxial_config, run_triaxial
-    from jaxdem.simulate import ConvergenceError
+    from jaxdem.procedures.triaxial import load_triaxial_config, material_precision, run_triaxial
     cfg = load_triaxial_config(args.config)
     if args.material:
+        from jaxdem.validation import ConfigError
+        if not os.path.isfile(args.material):
+            raise ConfigError(f"--material {args.material}: file not found")
         cfg = dataclasses.replace(cfg, material=os.path.abspath(args.material), base_dir=".")
-    _material_precision(cfg.material_path)
-    try:
-        summary, _ = run_triaxial(cfg, args.out, progress=True, resume=args.resume)
-    except (TriaxialError, ConvergenceError) as exc:
-        print(f"jaxdem: {exc}", file=sys.stderr)
-        return 3
+    _writable(args.out)
+    _set_precision(material_precision(cfg.material_path))
+    summary, _ = run_triaxial(cfg, args.out, progress=True, resume=args.resume, force=args.force)
     r = summary["result"]
     print()
     for k, v in r.items():
-        if isinstance(v, (int, float)):
+        if isinstance(v, (int, float)) and not isinstance(v, bool):
             print(f"  {k:34s} {v:.6g}")
     print(f"  wrote {os.path.join(args.out, 'results.h5')}, summary.json, "
           f"{', '.join(summary['figures'])}")
-    return 0
+    return DONE
 
 
 def cmd_study(args):
     from jaxdem.procedures.study import load_study_config, run_study, summary_table
-    from jaxdem.procedures.triaxial import TriaxialError, load_triaxial_config
-    from jaxdem.simulate import ConvergenceError
     cfg = load_study_config(args.config)
-    _material_precision(load_triaxial_config(cfg.cases[0]).material_path)
-    try:
-        summary = run_study(cfg, args.out, progress=True, fresh=args.fresh)
-    except (TriaxialError, ConvergenceError) as exc:
-        print(f"jaxdem: {exc}", file=sys.stderr)
-        return 3
+    _writable(args.out)
+    summary = run_study(cfg, args.out, progress=True, fresh=args.fresh, force=args.force)
     print()
     print(f"{summary['name']} study (compression positive)")
     print(summary_table(summary))
     print(f"\nwrote {os.path.join(args.out, 'results.h5')}, {os.path.join(args.out, 'summary.json')}, "
           f"{', '.join(summary['figures'])} (each case's own files in {args.out}/<case>/)")
-    return 0
+    return DONE
 
 
-def main(argv=None):
-    p = argparse.ArgumentParser(prog="jaxdem", description=__doc__)
+def _count(lo):
+    """argparse type: an integer >= lo, or a usage error naming the value (exit 2)."""
+    def parse(text):
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {lo}; got {text!r}") from None
+        if value < lo:
+            raise argparse.ArgumentTypeError(f"must be >= {lo}; got {value}")
+        return value
+    return parse
+
+
+def parser():
+    p = argparse.ArgumentParser(prog="jaxdem", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="cmd", required=True)
     c = sub.add_parser("compress", help="compress a polydisperse Hertz packing between moving walls")
     c.add_argument("config", nargs="?", default=None, help="TOML file (default: built-in)")
@@ -151,31 +156,74 @@ def main(argv=None):
                    help="beam length: centre distance (default) or R1 + R2 [PROP]")
     g.add_argument("--precision", choices=("float32", "float64"), default=None)
     g.set_defaults(fn=cmd_grid_test)
+    force = "continue or reuse a saved state made by another config or code version (the " \
+            "differences are recorded in summary.json as forced_mismatch)"
     m = sub.add_parser("genesis", help="material genesis (packing with optional grid) from a material TOML")
     m.add_argument("config", help="material TOML, e.g. configs/materials/ag.toml")
     m.add_argument("--out", default="runs/genesis", help="output folder")
     m.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.h5 if present")
-    m.add_argument("--checkpoint-every", type=int, default=None, help="steps between checkpoints")
-    m.add_argument("--n-lim", type=int, default=None, help="override packing.n_lim (steps per phase)")
+    m.add_argument("--force", action="store_true", help=force)
+    m.add_argument("--checkpoint-every", type=_count(1), default=20000,
+                   help="steps between checkpoints (default 20000; also at every phase change "
+                        "and on Ctrl-C)")
+    m.add_argument("--n-lim", type=_count(1), default=None,
+                   help="override packing.n_lim (steps per phase)")
     m.set_defaults(fn=cmd_genesis)
     t = sub.add_parser("triaxial", help="triaxial test (genesis first, or a saved material)")
     t.add_argument("config", help="triaxial TOML, e.g. configs/triaxial/ag_dry.toml")
     t.add_argument("--out", default="runs/triaxial", help="output folder")
-    t.add_argument("--material", default=None, help="a saved material.h5 instead of the config's")
+    t.add_argument("--material", default=None,
+                   help="a saved material (HDF5) or a material TOML instead of the config's")
     t.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.h5 if present")
+    t.add_argument("--force", action="store_true", help=force)
     t.set_defaults(fn=cmd_triaxial)
     st = sub.add_parser("study", help="several triaxial cases, a summary table and gain factors")
     st.add_argument("config", help="study TOML, e.g. configs/studies/ag.toml")
     st.add_argument("--out", default="runs/study", help="output folder")
     st.add_argument("--fresh", action="store_true", help="start over (default: resume)")
+    st.add_argument("--force", action="store_true", help=force)
     st.set_defaults(fn=cmd_study)
-    args = p.parse_args(argv)
+    return p
+
+
+def main(argv=None):
+    try:
+        args = parser().parse_args(argv)
+    except SystemExit as exc:             # usage errors: argparse has printed them
+        return BAD_INPUT if exc.code else DONE
+    from jaxdem.procedures.driver import Interrupted
+    from jaxdem.simulate import ConvergenceError, InstabilityError
     from jaxdem.validation import ConfigError
+    again = "the same command again" if args.cmd == "study" else "the same command with --resume"
     try:
         return args.fn(args)
     except ConfigError as exc:
-        print(f"jaxdem: configuration error: {exc}", file=sys.stderr)
-        return 2
+        _say(f"configuration error: {exc}")
+        return BAD_INPUT
+    except ConvergenceError as exc:
+        _say(f"did not converge: {exc}")
+        return NOT_CONVERGED
+    except InstabilityError as exc:
+        where = []
+        if getattr(exc, "path", None):
+            where.append(f"the failed state is in {exc.path}")
+        if getattr(exc, "checkpoint", None):
+            where.append(f"the last good checkpoint is {exc.checkpoint} ({again} continues "
+                         "from it; with the same inputs it fails the same way: lower `safety` "
+                         "or check the inputs, then add --force)")
+        _say(f"unstable: {exc}" + ("; " + "; ".join(where) if where else ""))
+        return UNSTABLE
+    except Interrupted as exc:
+        _say(f"{exc}; {again} continues from it" if exc.path else f"{exc}")
+        return INTERRUPTED
+    except KeyboardInterrupt:
+        _say(f"interrupted; the last checkpoint in {args.out} (if any) is kept: {again} "
+             "continues from it")
+        return INTERRUPTED
+    except OSError as exc:
+        _say(f"could not write an output: {exc}; every file is written atomically, so those "
+             f"already in {args.out} (the last good checkpoint among them) are whole")
+        return WRITE_FAILED
 
 
 if __name__ == "__main__":

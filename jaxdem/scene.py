@@ -155,6 +155,10 @@ class System:
     (the grid strain energy E_g). dt: the next step; dt_prev:
     the last one (the velocity kick spans their mean). control: the vessel's servo and
     calming state (dynamics/control.py) in a `Scene.servo` scene, else None.
+    full_step () bool: True while bodies.velocity / omega hold the full-step values v(0),
+    w(0) given to make_system (velocity_time='full'); the first force evaluation
+    (dynamics/step.py `restart`, run by the Simulation driver) kicks them back half a step to
+    the v(-1/2) the leapfrog stores and clears it. False in every started System.
     """
     bodies: Spheres
     walls: Walls
@@ -177,6 +181,7 @@ class System:
     time: jax.Array
     step: jax.Array
     energy: Energy
+    full_step: jax.Array
     control: object = None
 
 
@@ -225,10 +230,36 @@ def check_system_inputs(scene: Scene, bodies: Spheres, walls: Walls, params):
                             f"[{lo}, {hi}]")
 
 
+VELOCITY_TIMES = ("full", "half")
+
+
 def make_system(scene: Scene, bodies: Spheres, walls: Walls | None = None, params=(),
-                dt=1e-6, gravity=(0.0, 0.0, 0.0), bonds=(), bond_params=(), control=None) -> System:
+                dt=1e-6, gravity=(0.0, 0.0, 0.0), bonds=(), bond_params=(), control=None,
+                velocity_time="full") -> System:
     """Assemble a System with empty pair lists (the simulation driver fills them).
-    bonds: one (2, B) int array of bonded pairs per scene bond interaction."""
+    bonds: one (2, B) int array of bonded pairs per scene bond interaction.
+
+    velocity_time: when the given bodies.velocity / omega are taken.
+    'full' (default): at t = 0, beside the positions x(0) (velocities from another code, an
+    experiment, or bodies at rest at the start). The central-difference integrator stores
+    v(n-1/2) beside x(n), so the first force evaluation, where the pair lists, the forces
+    and the (automatic) timestep of the first step first exist (`restart` in
+    dynamics/step.py, run when a `Simulation` is made, also via `prepare`), applies a half
+    kick back: v(-1/2) = v(0) - dt/2 a(0), w(-1/2) = w(0) - dt/2 (M/I)(0), with a(0) from
+    the resultant at x(0) (contacts, walls, bonds, gravity, applied forces and moments) and
+    dt the first step's. With Scene.local_damping the resultant includes the PFC local
+    damping force at the full-step velocity, -alpha |F| sign(v(0)): the model's
+    acceleration at t = 0 (for a dof at rest sign 0, i.e. no damping). Fixed dofs are not
+    kicked: every step holds them at their prescribed velocity. The energy ledger opens with
+    the kinetic energy of v(0), the value the first step books again (its mid velocity).
+    The kick is not done here: the pair lists are still empty and an automatic dt is not
+    known yet, so System.full_step carries the request to that first evaluation (make_step
+    and rollout assume a started System: Simulation or prepare).
+    'half': the given velocities already are v(-1/2) (taken from another leapfrog code at
+    its half step, or bodies at rest until a load starts at t = 0: genesis, compress, the
+    grid tests); nothing is kicked and the ledger opens with their kinetic energy, as
+    before this option existed."""
+    V.check_choice("velocity_time", velocity_time, VELOCITY_TIMES)
     walls = no_walls(bodies.position.dtype) if walls is None else walls
     check_system_inputs(scene, bodies, walls, params)
     if scene.servo != (control is not None):
@@ -258,7 +289,8 @@ def make_system(scene: Scene, bodies: Spheres, walls: Walls | None = None, param
                   gravity=jnp.asarray(gravity, dtype), dt=jnp.asarray(dt, dtype),
                   dt_prev=jnp.asarray(dt, dtype), time=zero,
                   step=jnp.zeros((), jnp.int32),
-                  energy=Energy(zero, zero, zero, zero, zero, zero, zero, zero), control=control)
+                  energy=Energy(zero, zero, zero, zero, zero, zero, zero, zero),
+                  full_step=jnp.asarray(velocity_time == "full"), control=control)
 
 
 def check_bonds(scene, bodies, bonds, bond_params):

@@ -331,10 +331,10 @@ class Simulation:
                 last_print = time.time()
                 _progress(done, n_steps, t0, self.systems)
             if checkpoint and checkpoint_every and done - last_ckpt >= checkpoint_every:
-                self.save(checkpoint)
+                self._checkpoint(checkpoint)
                 last_ckpt = done
         if checkpoint:
-            self.save(checkpoint)
+            self._checkpoint(checkpoint)
         if not records:
             return None
         return jax.tree_util.tree_map(lambda *a: np.concatenate(a, 0), *records)
@@ -351,7 +351,14 @@ class Simulation:
             done += min(every, max_steps - done)
         return done
 
+    def _checkpoint(self, path):
+        from jaxdem.io.atomic import atomic_path
+        with atomic_path(path) as tmp:
+            self.save(tmp)
+
     def save(self, path, attrs=None):
+        """The systems (with their pair lists) into `path` (HDF5, group 'system'). Callers
+        that write a whole file do so through jaxdem.io.atomic.atomic_path."""
         from jaxdem.io.hdf5 import save_tree
         save_tree(path, self.systems, "system", attrs=dict(batched=self.batched, **(attrs or {})))
 

@@ -5,6 +5,10 @@ and its valid range instead of a NaN ten thousand steps later.
 """
 from __future__ import annotations
 
+import math
+import numbers
+from collections.abc import Mapping
+
 import numpy as np
 
 
@@ -67,14 +71,36 @@ def check_poisson(name, value):
 
 
 def check_int(name, value, lo=None, hi=None):
-    if isinstance(value, bool) or int(value) != value:
+    """An integer (a float without fraction passes) in [lo, hi]; text, booleans, NaN/inf and
+    fractions are ConfigErrors, never TypeError/ValueError/OverflowError."""
+    if getattr(value, "ndim", None) == 0 and hasattr(value, "item"):
+        value = value.item()                    # a 0-d numpy / jax array
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
         raise ConfigError(f"{name} must be an integer; got {value!r}")
-    check_range(name, value, lo, hi)
-    return int(value)
+    if not isinstance(value, numbers.Integral):
+        f = float(value)
+        if not math.isfinite(f) or not f.is_integer():
+            raise ConfigError(f"{name} must be an integer; got {value!r}")
+    v = int(value)
+    try:
+        check_range(name, v, lo, hi)
+    except OverflowError:
+        raise ConfigError(f"{name} is too large; got {v!r}") from None
+    return v
 
 
 def check_choice(name, value, choices):
-    if value not in choices:
+    """value is one of choices, of the same kind (a boolean is not the integer 1, 1.0 may be)."""
+    def same(c):
+        if isinstance(value, (bool, np.bool_)) != isinstance(c, (bool, np.bool_)):
+            return False
+        if isinstance(c, str) != isinstance(value, str):
+            return False
+        try:
+            return bool(value == c)
+        except (TypeError, ValueError):         # arrays and other odd values
+            return False
+    if not any(same(c) for c in choices):
         raise ConfigError(f"{name} must be one of {sorted(map(str, choices))}; got {value!r}")
     return value
 
@@ -86,11 +112,21 @@ def check_shape(name, value, shape):
     return a
 
 
-def dataclass_from_dict(cls, d, what="config"):
-    """cls(**d) for a frozen config dataclass; unknown keys raise ConfigError naming them."""
+def dataclass_from_dict(cls, d, what="config", path=""):
+    """cls(**d) for a frozen config dataclass: unknown keys raise ConfigError naming them
+    (with a close match); then the strict build of jaxdem.config.from_table: wrong types
+    (text, lists, booleans, NaN/inf, fractions for integers) and bad values are one
+    ConfigError listing every problem (dotted under `path`, if given)."""
     import dataclasses
+    import difflib
+    from jaxdem.config import from_table
+    if not isinstance(d, Mapping):
+        raise ConfigError(f"{what}: expected a table of fields; got {d!r}")
     names = {f.name for f in dataclasses.fields(cls)}
     bad = set(d) - names
     if bad:
-        raise ConfigError(f"unknown {what} fields {sorted(bad)}; valid: {sorted(names)}")
-    return cls(**d)
+        hint = [f"{b!r} -> {m[0]!r}" for b in sorted(bad)
+                for m in [difflib.get_close_matches(b, sorted(names), n=1, cutoff=0.6)] if m]
+        hint = f" (did you mean {', '.join(hint)}?)" if hint else ""
+        raise ConfigError(f"unknown {what} fields {sorted(bad)}{hint}; valid: {sorted(names)}")
+    return from_table(cls, d, path)

@@ -50,3 +50,16 @@ def packing(n=200, porosity=0.62, seed=0, fric=0.4, damping=0.7, velocity=0.3, w
                timestep=policy, local_damping=damping > 0)
     s = make_system(sc, b, w, params=(hill_params(fric=fric, dtype=dtype),), dt=dt or 1e-6)
     return sc, s
+
+
+def stand_in_case(case_dir):
+    """What a stood-in triaxial run (a study test that checks decisions only) returns and
+    leaves: results.h5 with empty record groups and a minimal summary."""
+    import os
+
+    import h5py
+    os.makedirs(case_dir, exist_ok=True)
+    with h5py.File(os.path.join(case_dir, "results.h5"), "w") as f:
+        f.create_group("history"), f.create_group("trace")
+    return {"result": {"porosity": 0.4, "resilient_modulus_Pa": 1e8}, "run_time_s": 1.0,
+            "material_time_s": 0.5}, None

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from jaxdem.measure.response import (cycle_branches, dilation_onset, gain_factor,
-                                     gain_factor_curve, resilient_modulus)
+                                     gain_factor_curve, resilient_modulus, to_zero_deviator)
 from jaxdem.validation import ConfigError
 
 MR_AG = 239e6  # AG dry, no grid target (physics.md §7), Pa
@@ -141,17 +141,43 @@ def test_slope_stderr_is_calibrated():
 def test_resilient_modulus_to_dict_json_roundtrip():
     e, s = linear_unload()
     d = resilient_modulus(e, s).to_dict()
-    assert json.loads(json.dumps(d)) == d  # plain types only, string keys for by_fraction
+    # plain types only, string keys for by_fraction; strict JSON (no NaN token)
+    assert json.loads(json.dumps(d, allow_nan=False)) == d
     assert set(d["by_fraction"]) == {"0.1", "0.25", "0.5", "1.0"}
-    assert all(type(v) is float for k, v in d.items() if k != "by_fraction")
+    assert d["n_points"] == 50 and not any(k.endswith("_unavailable") for k in d)
+    assert all(type(v) is float for k, v in d.items() if k not in ("by_fraction", "n_points"))
+
+
+def test_two_point_branch_gives_the_secant_and_marks_the_fits_unavailable():
+    """Peak and one end point (e.g. the peak record and the interpolated zero-deviator
+    crossing of a coarsely recorded unload): the memo secant needs only the two ends, so it
+    is exact (1e-12: one division of rounded inputs); the slope fit, its stderr and r2 need
+    3 points and the f < 1 chords would only repeat the secant, so they are nan and, in
+    to_dict(), None with a reason."""
+    r = resilient_modulus([0.010, 0.010 - 0.5e6 / 400e6], [0.5e6, 0.0])
+    assert r.secant == pytest.approx(400e6, rel=1e-12) and r.n_points == 2
+    assert r.by_fraction[1.0] == r.secant
+    assert np.isnan(r.slope) and np.isnan(r.slope_stderr) and np.isnan(r.r2)
+    assert all(np.isnan(r.by_fraction[f]) for f in (0.1, 0.25, 0.5))
+    d = r.to_dict()
+    assert json.loads(json.dumps(d, allow_nan=False)) == d
+    for k in ("slope", "slope_stderr", "r2"):
+        assert d[k] is None and "3 points" in d[f"{k}_unavailable"]
+    assert d["by_fraction"]["0.1"] is None and d["by_fraction"]["1.0"] == d["secant"]
+    assert "by_fraction_unavailable" in d and "secant_unavailable" not in d
+    # The record right after the peak is already in extension: peak + interpolated crossing
+    # (halfway, at 0.0095) are the 2 points, and the secant is 5e5 / 5e-4 (rounding: 1e-12).
+    e, q = to_zero_deviator(np.r_[0.010, 0.009, 0.008], np.r_[5e5, -5e5, -1e6])
+    assert e.size == 2 and q[-1] == 0.0
+    assert resilient_modulus(e, q).secant == pytest.approx(1e9, rel=1e-12)
 
 
 def test_resilient_modulus_errors_name_argument():
     e, s = linear_unload(n=10)
     with pytest.raises(ConfigError, match="eps_a and sigma_d must have the same length"):
         resilient_modulus(e, s[:-1])
-    with pytest.raises(ConfigError, match="eps_a needs at least 3"):
-        resilient_modulus(e[:2], s[:2])
+    with pytest.raises(ConfigError, match="eps_a needs at least 2"):
+        resilient_modulus(e[:1], s[:1])
     bad = s.copy()
     bad[4] = np.nan
     with pytest.raises(ConfigError, match=r"sigma_d must be finite.*index 4"):
@@ -167,6 +193,10 @@ def test_resilient_modulus_errors_name_argument():
         resilient_modulus(e[::-1], s[::-1])
     with pytest.raises(ConfigError, match="eps_a does not change"):
         resilient_modulus(np.r_[0.01, 0.009, 0.01], np.r_[1e6, 0.5e6, 0.0])
+    # The deviator falls while the strain still grows (a lagging strain measurement): the
+    # modulus would be negative, so it is refused, not returned as |.|.
+    with pytest.raises(ConfigError, match="eps_a does not recover"):
+        resilient_modulus(np.r_[0.010, 0.0102, 0.0103], np.r_[1e6, 0.5e6, 0.0])
     with pytest.raises(ConfigError, match="fractions"):
         resilient_modulus(e, s, fractions=(0.0, 0.5))
     with pytest.raises(ConfigError, match="fractions"):
@@ -217,7 +247,10 @@ def test_smoothing_suppresses_spurious_maximum():
 def test_dilation_not_reached_and_immediate():
     r = dilation_onset(E, A * E - 0.1 * B * E**2)  # peak at 0.1 > 0.02: still contracting
     assert not r.reached and np.isnan(r.strain) and np.isnan(r.eps_v_max) and r.index is None
-    json.dumps(r.to_dict())  # nan/None still serialise
+    d = r.to_dict()  # strict JSON: nan becomes None, with the reason beside it
+    assert json.loads(json.dumps(d, allow_nan=False)) == d
+    assert d["strain"] is None and d["eps_v_max"] is None and d["reached"] is False
+    assert "not reached" in d["strain_unavailable"]
     r = dilation_onset(E + 0.003, -A * E - B * E**2)  # dilates from the first record
     assert r.reached and r.strain == E[0] + 0.003 and r.index == 0
 

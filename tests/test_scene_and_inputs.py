@@ -77,8 +77,10 @@ def test_body_outside_domain_is_rejected_before_compiling():
 
 
 def test_instability_is_reported_with_step_and_body():
-    # a fixed timestep 1000x above the contact's stability limit blows up
-    sc, s = two_spheres(5e-3, 5e-3, -1e-5, dt=2e-5)
+    # a fixed timestep ~5000x above the contact's stability limit blows up (energy check, at
+    # step 2). At 1000x (2e-5 s) a correctly started leapfrog throws the pair apart in one
+    # step without gaining energy: that is not an instability
+    sc, s = two_spheres(5e-3, 5e-3, -1e-5, dt=1e-4)
     with pytest.raises(InstabilityError) as err:
         Simulation(sc, s).run(2000)
     e = err.value

@@ -24,6 +24,7 @@ from jaxdem.procedures import genesis as G
 from jaxdem.procedures import triaxial as T
 from jaxdem.scene import PairInteraction, Scene, TimestepPolicy, hill_params, make_system
 
+from helpers import stand_in_case
 from test_genesis import small_config
 
 # the small test: confinement = the material pressure, 0.5 % cycle at 2 /s (~700 steps a stage)
@@ -114,7 +115,9 @@ def test_stages_end_on_their_strains_under_the_confinement(dry_run):
         lateral = -tr["sigma_r"][last, 0]
         # the lateral servo lags the moving platens at the fast 2 /s of this small test: over
         # five seeds of this material the stage-end error was 1-6.5 % and the largest during
-        # loading 6.7 %; 10 eps_P bounds that lag (a lateral wall held still instead would
+        # loading 6.7 %; over seeds 1-6 natively and with AVX2 code (12 packings) the
+        # stage-end error was 0.9-5.5 % and the largest over both stages 9.8 % (max_servo_
+        # error_loading); 10 eps_P bounds the stage ends (a lateral wall held still instead would
         # see the lateral stress rise by several P_c here). Every run reports its own
         # (max_servo_error_loading; about 1 % for AG at 1 /s)
         assert abs(lateral - TEST.confinement) <= 10 * TEST.tol_pressure * TEST.confinement
@@ -128,7 +131,13 @@ def test_stages_end_on_their_strains_under_the_confinement(dry_run):
 def test_resilient_modulus_matches_the_trace(dry_run):
     """analyse() against an independent recomputation from the per-step trace: the secant
     from the peak to the zero-deviator crossing (linear interpolation between the two steps
-    around it) to 1e-9; the slope and the measurement-based MR are positive and finite."""
+    around it) to 1e-9; the slope is positive. The measurement-based MR comes from the
+    records (every 25 steps), and which records it gets is the packing's luck: over seeds
+    1-6, natively and with XLA_FLAGS=--xla_cpu_max_isa=AVX2 (12 packings), the measured
+    deviator reached zero 1 to 17 records after the peak record, or not in the stage; the
+    measured MR had 2 to 21 points in 10 of them, and in 2 (seed 3 with AVX2, seed 6
+    natively) the measured strain was still growing when the deviator reached zero, so it
+    is unavailable. Hence its definition is checked when it is available, a reason when not."""
     tri, rec, tr = dry_run
     out = T.analyse(tr, rec)
     stage = tr["stage"][:, 0]
@@ -145,9 +154,138 @@ def test_resilient_modulus_matches_the_trace(dry_run):
     mr = qq[0] / (ee[0] - e0)
     assert out["resilient_modulus_Pa"] == pytest.approx(mr, rel=1e-9)
     assert out["deviator_at_peak_Pa"] == pytest.approx(q[peak], rel=1e-12)
-    for key in ("resilient_modulus_slope_Pa", "resilient_modulus_measured_Pa"):
-        assert np.isfinite(out[key]) and out[key] > 0
+    # the least-squares slope of the steps from the peak to zero deviator: the deviator falls
+    # with the axial strain (43-1063 MPa, r2 0.34-0.92 over the 12 packings above)
+    assert out["resilient_modulus_slope_Pa"] > 0
+    assert json.loads(json.dumps(out, allow_nan=False)) == out           # strict JSON
+    _check_unavailable_entries(out)
+    m = out["resilient_modulus_measured"]
+    if m is None:
+        assert out["resilient_modulus_measured_Pa"] is None
+        assert out["resilient_modulus_measured_Pa_unavailable"]
+    else:
+        # the peak is the last loading record, the end the zero crossing (or the last record)
+        r = T._member(rec, 0)
+        ron = np.nonzero(r["stage"] >= 0)[0]
+        pk = ron[np.nonzero(r["stage"][ron] == 0)[0][-1]]
+        ms = r["meas_stress"][pk]
+        assert m["peak_stress"] == pytest.approx(-(ms[2, 2] - 0.5 * (ms[0, 0] + ms[1, 1])), rel=1e-12)
+        assert m["peak_strain"] == pytest.approx(-r["meas_strain"][pk, 2, 2], rel=1e-12)
+        assert m["n_points"] >= 2 and m["recoverable_strain"] > 0 and m["end_stress"] >= 0
+        # secant = drop / recovered strain by definition: one division, 1e-12
+        assert out["resilient_modulus_measured_Pa"] == m["secant"] == pytest.approx(
+            (m["peak_stress"] - m["end_stress"]) / m["recoverable_strain"], rel=1e-12)
     assert out["peak_axial_strain"] == pytest.approx(TEST.cycle_strain, rel=TEST.tol_strain)
+
+
+def _check_unavailable_entries(d, where="result"):
+    """The representation of unavailable quantities (jaxdem.measure.response): a None value
+    has a `<key>_unavailable` reason beside it, and so has a table of values holding None
+    entries without reasons of their own (by_fraction); every reason belongs to such a
+    key; nested result dicts follow the same rule."""
+    for k, v in d.items():
+        if k.endswith("_unavailable"):
+            base = k[:-len("_unavailable")]
+            assert isinstance(v, str) and v, (where, k)
+            assert base in d and (d[base] is None or isinstance(d[base], dict)), (where, k)
+        elif v is None or (isinstance(v, dict) and any(
+                x is None and f"{kk}_unavailable" not in v for kk, x in v.items())):
+            assert isinstance(d.get(f"{k}_unavailable"), str), (where, k)
+        if isinstance(v, dict) and f"{k}_unavailable" not in d:     # a nested result
+            _check_unavailable_entries(v, f"{where}.{k}")
+
+
+def _synthetic_run(rec_stage, rec_q, rec_e, wall_unload=2e8):
+    """A made-up finished test of one member in the layout Triaxial gives (tension positive,
+    (rows, members)): 5 seating steps, 50 loading steps to 0.5 % at q = 1e8 eps_a (peak
+    5e5 Pa), 50 unloading steps back to 0 at d q / d eps_a = wall_unload (2e8: zero
+    deviator at 0.25 %, then extension; None: the deviator is -1e5 Pa from the first
+    unloading step on), eps_v = 0.1 eps_a contracting to the end of loading. The records
+    carry the given stage, measured deviator and axial strain (compression positive)."""
+    ns, nl, nu = 5, 50, 50
+    e_up = np.linspace(0.0, 0.005, nl + 1)[1:]
+    e_dn = 0.005 - np.linspace(0.0, 0.005, nu + 1)[1:]
+    e = np.r_[np.zeros(ns), e_up, e_dn]
+    q_dn = np.full(nu, -1e5) if wall_unload is None else 5e5 - wall_unload * (0.005 - e_dn)
+    q = np.r_[np.zeros(ns), 1e8 * e_up, q_dn]
+    stage = np.r_[np.full(ns, -1), np.zeros(nl), np.ones(nu)].astype(np.int32)
+    col = lambda a: np.asarray(a)[:, None]
+    n = e.size
+    trace = dict(step=col(np.arange(1, n + 1)), stage=col(stage), eps_a=col(-e), sigma_d=col(-q),
+                 eps_v=col(-0.1 * e), sigma_r=col(np.full(n, -2e5)),
+                 servo_error=col(np.full(n, 1e-3)))
+    m = len(rec_stage)
+    ms = np.zeros((m, 1, 3, 3))
+    ms[:, 0, 0, 0] = ms[:, 0, 1, 1] = -2e5
+    ms[:, 0, 2, 2] = -2e5 - np.asarray(rec_q, float)
+    me = np.zeros((m, 1, 3, 3))
+    me[:, 0, 2, 2] = -np.asarray(rec_e, float)
+    rec = dict(step=col(10 * np.arange(m)), stage=col(np.asarray(rec_stage, np.int32)),
+               meas_stress=ms, meas_strain=me, porosity=col(np.full(m, 0.4)),
+               sigma_r=col(np.full(m, -2e5)), wet_bridges=col(np.zeros(m, np.int32)))
+    return trace, rec
+
+
+def test_analysis_reports_an_optional_quantity_unavailable_instead_of_failing(tmp_path):
+    """analyse() of a finished test never raises over an optional quantity. Records whose
+    unload branch reaches zero deviator right after the peak record (2 points: the
+    reviewer's machine, record_every 25) give the measurement-based secant, its fits
+    unavailable; a measured strain still growing while the deviator falls, or no record in
+    the unloading stage at all, give no measured MR, with the reason. The wall-based MR is
+    the same in every case; the dict is strict JSON; the study table prints n/a with the
+    reason below it; the figures are still written. Exact inputs (straight lines), so the
+    secants are known: 1e-9 covers the rounding of linspace strains in the interpolation."""
+    from jaxdem.measure.response import unavailable_reasons
+    from jaxdem.procedures.study import summary_table
+    stage = [-1, 0, 0, 0, 1, 1]
+    # peak record (4e5 Pa at 0.4 %), then -1e5 Pa at 0.3 %: crossing at 0.32 %, secant 5e8
+    trace, rec = _synthetic_run(stage, [0, 1e5, 3e5, 4e5, -1e5, -2e5],
+                                [0, 1e-3, 3e-3, 4e-3, 3e-3, 2e-3])
+    two = T.analyse(trace, rec)
+    assert json.loads(json.dumps(two, allow_nan=False)) == two
+    _check_unavailable_entries(two)
+    assert two["resilient_modulus_Pa"] == pytest.approx(2e8, rel=1e-9)      # 5e5 Pa / 0.25 %
+    assert two["resilient_modulus_slope_Pa"] == pytest.approx(2e8, rel=1e-9)
+    assert two["resilient_modulus_measured_Pa"] == pytest.approx(5e8, rel=1e-9)
+    meas = two["resilient_modulus_measured"]
+    assert meas["n_points"] == 2 and meas["slope"] is None and "3 points" in meas["slope_unavailable"]
+    assert two["dilation_reached"] is False and two["dilation_onset_strain"] is None
+    assert "not reached" in two["dilation_onset_strain_unavailable"]
+
+    lagging = T.analyse(*_synthetic_run(stage, [0, 1e5, 3e5, 4e5, -1e5, -2e5],
+                                        [0, 1e-3, 3e-3, 4e-3, 4.2e-3, 4.1e-3]))
+    no_unload = T.analyse(*_synthetic_run([-1, 0, 0, 0, 0], [0, 1e5, 3e5, 4e5, 4.5e5],
+                                          [0, 1e-3, 3e-3, 4e-3, 4.5e-3]))
+    for out, why in ((lagging, "does not recover"), (no_unload, "no unloading stage")):
+        assert json.loads(json.dumps(out, allow_nan=False)) == out
+        _check_unavailable_entries(out)
+        assert out["resilient_modulus_Pa"] == two["resilient_modulus_Pa"]
+        for k in ("resilient_modulus_measured_Pa", "resilient_modulus_measured"):
+            assert out[k] is None and why in out[f"{k}_unavailable"]
+        assert set(unavailable_reasons(out)) == {"resilient_modulus_measured_Pa",
+                                                 "resilient_modulus_measured",
+                                                 "dilation_onset_strain"}
+    # a wall deviator that is in extension from the first unloading step: the headline
+    # secant from 2 points (peak, crossing at 5/6 of the first step: 5e5 / (1e-4 * 5/6)),
+    # its slope fit unavailable
+    steep = T.analyse(*_synthetic_run(stage, [0, 1e5, 3e5, 4e5, -1e5, -2e5],
+                                      [0, 1e-3, 3e-3, 4e-3, 3e-3, 2e-3], wall_unload=None))
+    _check_unavailable_entries(steep)
+    assert steep["resilient_modulus_Pa"] == pytest.approx(5e5 / (1e-4 * 5 / 6), rel=1e-9)
+    assert steep["resilient_modulus_slope_Pa"] is None
+
+    summary = dict(cases=dict(two=two, lagging=lagging, steep=steep),
+                   run_time_s=dict(two=1.0, lagging=1.0, steep=1.0), gain_factors=[])
+    text = summary_table(summary)
+    assert "| two | 0.4000 | 200.0 | 200.0 | 500.0 |" in text and "not reached" in text
+    assert "| lagging | 0.4000 | 200.0 | 200.0 | n/a [1] |" in text
+    assert "[1] n/a: lagging, resilient_modulus_measured_Pa: " in text and "does not recover" in text
+    assert "[2] n/a: steep, resilient_modulus_slope_Pa: " in text
+    for out in (two, lagging, steep):
+        d = tmp_path / str(len(os.listdir(tmp_path)))
+        d.mkdir()
+        paths = T.write_figures(trace, [out], "synthetic", str(d))
+        assert len(paths) == 2 and all(os.path.getsize(p) > 0 for p in paths)
 
 
 def test_wetting_bridges_the_close_pairs_and_later_contacts_stay_dry(material):
@@ -341,6 +479,7 @@ def test_a_fresh_study_makes_each_material_again_once(tmp_path, monkeypatch):
     """`jaxdem study --fresh` starts over: a material already on disk is made again, once per
     study for the first case that uses it (both cases here share it), and without --fresh it
     is reused. The genesis and the test are stood in for: this checks the decisions only."""
+    from jaxdem.io.hdf5 import save_tree
     from jaxdem.procedures import study as S
     from jaxdem.procedures import triaxial as T
     root = os.path.join(os.path.dirname(__file__), "..", "configs")
@@ -354,7 +493,10 @@ def test_a_fresh_study_makes_each_material_again_once(tmp_path, monkeypatch):
     cfg = T.load_triaxial_config(os.path.join(root, "triaxial", "ag_dry.toml"))
     mdir = tmp_path / "mat"
     mdir.mkdir()
-    (mdir / "material.h5").write_bytes(b"")
+    # a finished material of this config (its fingerprint is what reuse checks)
+    save_tree(str(mdir / "material.h5"), {"x": np.zeros(1)}, "system", mode="w",
+                attrs=dict(kind="material", fingerprint=G.material_fingerprint(
+                    G.load_material_config(cfg.material_path))))
     (mdir / "summary.json").write_text("{}")
     T.prepare_material(cfg, str(mdir), progress=False)               # on disk: reused
     assert geneses == []
@@ -366,11 +508,7 @@ def test_a_fresh_study_makes_each_material_again_once(tmp_path, monkeypatch):
 
     def fake_test(t, case_dir, **kw):
         calls.append(kw["remake_material"])
-        os.makedirs(case_dir, exist_ok=True)
-        with h5py.File(os.path.join(case_dir, "results.h5"), "w") as f:
-            f.create_group("history"), f.create_group("trace")
-        return {"result": {"porosity": 0.4, "resilient_modulus_Pa": 1e8}, "run_time_s": 1.0,
-                "material_time_s": 0.5}, None
+        return stand_in_case(case_dir)
     monkeypatch.setattr(S, "run_triaxial", fake_test)
     monkeypatch.setattr(S, "write_study_figures", lambda out, names: [])
     study = S.load_study_config(os.path.join(root, "studies", "ag_all.toml"))

@@ -118,3 +118,87 @@ def test_local_damping_amplitude_ratio():
         ext = [abs(u[k]) for k in range(1, len(u) - 1) if (u[k] - u[k - 1]) * (u[k + 1] - u[k]) <= 0]
         ratios = np.array(ext[1:4]) / np.array(ext[0:3])
         assert np.allclose(ratios, want, rtol=1e-2), (alpha, ratios, want)
+
+
+def _x_and_ledger(s):
+    return dict(x=s.bodies.position[:, 0], t=s.time, ke=s.energy.kinetic)
+
+
+def _harmonic_start_error(velocity_time, steps_per_period=200):
+    """Two equal balls on a linear contact (k_n = pi R^2 E* / 2R, no shear, no damping),
+    started mid-contact at t = 0 with overlap d0, closing speed vc and a common drift vcm.
+    The overlap is harmonic while in contact, delta(t) = d0 cos(wt) + vc/w sin(wt) with
+    w^2 = 2 k_n / m, the centre of mass drifts at vcm. Returns (largest position error of
+    either ball over the contact, in units of d0; first kinetic energy the ledger books,
+    relative to KE(v(0)) - 1)."""
+    r, rho, emod = 5e-3, 2650.0, 1e8
+    kn = np.pi * r**2 * emod / (2 * r)
+    m = 4 / 3 * np.pi * r**3 * rho
+    w = np.sqrt(2 * kn / m)
+    d0, vc, vcm = 1e-5, 0.2, 0.05
+    dt = 2 * np.pi / w / steps_per_period
+    x = np.array([[0.0, 0, 0], [2 * r - d0, 0, 0]])
+    v = np.array([[vcm + vc / 2, 0, 0], [vcm - vc / 2, 0, 0]])
+    b = make_spheres(x, r, density=rho, velocity=v)
+    sc = Scene((PairInteraction("lin", "linear"),), (-0.05,) * 3, (0.05,) * 3, skin=1e-3,
+               timestep=TimestepPolicy("fixed"))
+    s = make_system(sc, b, params=(linear_params(emod),), dt=dt, velocity_time=velocity_time)
+    # 95 % of the time to separation, delta = 0 at wt = atan2(vc/w, d0) + pi/2
+    n = int(0.95 * (np.arctan2(vc / w, d0) + np.pi / 2) / (w * dt))
+    rec = Simulation(sc, s, record=_x_and_ledger).run(n)
+    t = rec["t"][:, 0]
+    delta = d0 * np.cos(w * t) + vc / w * np.sin(w * t)
+    cm = x[:, 0].mean() + vcm * t
+    want = np.stack([cm - (2 * r - delta) / 2, cm + (2 * r - delta) / 2], 1)
+    err = np.abs(rec["x"][:, 0] - want).max() / d0
+    ke0 = 0.5 * m * np.sum(v[:, 0] ** 2)
+    return err, rec["ke"][0, 0] / ke0 - 1
+
+
+def test_full_step_velocities_start_a_harmonic_contact_at_second_order():
+    """Velocities given at t = 0 beside x(0) (the default velocity_time='full') are kicked
+    back half a step to the v(-1/2) the leapfrog stores, so the trajectory of a contact
+    started mid-oscillation keeps the O(dt^2) error of leapfrog. Taking them as v(-1/2)
+    (velocity_time='half', which is what every System did before the option existed) is a
+    velocity error a(0) dt/2 at t = 0, a position error of O(dt).
+    Measured (position error / d0, 200 and 400 steps per period): full 2.13e-5, 5.33e-6
+    (ratio 4.0); half 7.85e-3, 3.93e-3 (ratio 2.0, the same numbers as the code before the
+    option). The tolerance 1e-4 at 200 steps per period is 5x the full-step error and 1/78 of
+    the half-step one. The ledger's first booked kinetic energy (the mid velocity of step 1)
+    is KE(v(0)) to rounding with the full-step start (its opening value), 4 % off without."""
+    err_full, ke_full = _harmonic_start_error("full")
+    err_half, ke_half = _harmonic_start_error("half")
+    assert err_full < 1e-4 < err_half, (err_full, err_half)
+    assert abs(ke_full) < 1e-12 and abs(ke_half) > 1e-2
+    err_full2, _ = _harmonic_start_error("full", 400)
+    err_half2, _ = _harmonic_start_error("half", 400)
+    assert 3.5 < err_full / err_full2 < 4.5         # second order
+    assert 1.8 < err_half / err_half2 < 2.2         # first order
+
+
+def test_full_step_start_of_a_fall_from_rest_is_exact_and_fixed_dofs_keep_their_velocity():
+    """Under gravity from rest at t = 0 (no velocity given: v(0) = 0) leapfrog started at
+    v(-1/2) = +g dt/2 is exact, z(n) = z0 - g (n dt)^2 / 2 (the old start gave
+    -g dt^2 n(n+1)/2). A fixed ball given its prescribed velocity keeps it: the half kick
+    skips fixed dofs. A bad velocity_time names the field and the choices."""
+    g, dt = 9.81, 1e-4
+    x = np.array([[0.0, 0, 0], [0.02, 0, 0]])
+    fixed = np.zeros((2, 6), bool)
+    fixed[1] = True
+    presc = np.zeros((2, 6))
+    presc[1, 2] = -0.3
+    b = make_spheres(x, 5e-3, fixed=fixed, prescribed=presc, velocity=presc[:, :3])
+    sc = Scene((PairInteraction("lin", "linear"),), (-0.05,) * 3, (0.05,) * 3, skin=1e-3,
+               timestep=TimestepPolicy("fixed"))
+    s = make_system(sc, b, params=(linear_params(1e8),), dt=dt, gravity=(0, 0, -g))
+    sim = Simulation(sc, s)
+    v = np.asarray(sim.system.bodies.velocity)
+    assert v[0, 2] == pytest.approx(0.5 * g * dt, rel=1e-14) and v[1, 2] == -0.3
+    assert not bool(sim.system.full_step)
+    sim.run(100)
+    z = np.asarray(sim.system.bodies.position)[:, 2]
+    assert z[0] == pytest.approx(-0.5 * g * (100 * dt) ** 2, rel=1e-12)
+    assert z[1] == pytest.approx(-0.3 * 100 * dt, rel=1e-12)
+    from jaxdem.validation import ConfigError
+    with pytest.raises(ConfigError, match="velocity_time.*full.*half"):
+        make_system(sc, b, params=(linear_params(1e8),), velocity_time="mid")

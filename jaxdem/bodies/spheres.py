@@ -21,9 +21,10 @@ WALL_GROUP_NAMES = {GRAIN: "grain", GRID: "grid"}
 class Spheres:
     """Ball state.
 
-    position (N,3), velocity (N,3) [at the half step, leapfrog], omega (N,3) angular
-    velocity, orientation (N,4) unit quaternion (w,x,y,z), radius (N,), mass (N,),
-    inertia (N,) [2/5 m R^2 for a solid sphere], young (N,), poisson (N,) surface
+    position (N,3), velocity (N,3) and omega (N,3) angular velocity [in a started System the
+    leapfrog's half step v(n-1/2) beside x(n); as given to make_system, the full step v(0)
+    unless it is told velocity_time='half' (scene.make_system)], orientation (N,4) unit
+    quaternion (w,x,y,z), radius (N,), mass (N,), inertia (N,) [2/5 m R^2 for a solid sphere], young (N,), poisson (N,) surface
     properties used by the hill law, group (N,) int (GRAIN, GRID, ...),
     fixed (N,6) bool: the dof's velocity is held at `prescribed` (N,6),
     applied_force (N,3), applied_moment (N,3), damping (N,) local-damping factor.
@@ -56,7 +57,8 @@ class Spheres:
 def make_spheres(position, radius, density=2650.0, young=29e9, poisson=0.15, velocity=None,
                  omega=None, group=GRAIN, damping=0.0, fixed=None, prescribed=None,
                  applied_force=None, applied_moment=None, dtype=jnp.float64) -> Spheres:
-    """Validated constructor. Scalars broadcast to all bodies."""
+    """Validated constructor. Scalars broadcast to all bodies. velocity / omega: at t = 0
+    (full step) by default; scene.make_system's velocity_time says which."""
     pos = V.check_finite("position", position)
     if pos.ndim != 2 or pos.shape[1] != 3:
         raise V.ConfigError(f"position must have shape (N, 3); got {pos.shape}")

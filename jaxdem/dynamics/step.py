@@ -7,7 +7,7 @@ import jax.numpy as jnp
 
 from jaxdem.dynamics.control import apply_controls
 from jaxdem.dynamics.forces import evaluate_contacts
-from jaxdem.dynamics.integrate import advance_motion, kinetic_energy
+from jaxdem.dynamics.integrate import advance_motion, kinetic_energy, local_damping
 from jaxdem.dynamics.timestep import auto_timestep
 
 OK, NAN, ENERGY, LEFT_DOMAIN, CROSSED_WALL, TOO_FAST = range(6)
@@ -43,15 +43,34 @@ def _next_dt(scene, system, b, stiffness):
     return auto_timestep(scene.timestep, b, stiffness, _wall_speed(system.walls), scene.skin)
 
 
+def half_kick_back(scene, b, dt):
+    """Full-step velocities to the leapfrog's half step: v(-1/2) = v(0) - dt/2 a(0), and
+    the same for omega, from the resultants b.force / b.moment at x(0) (contacts, walls,
+    bonds, gravity, applied). With local damping a(0) includes the damping force at the
+    full-step velocity, -alpha |F| sign(v(0)) (none on a dof at rest). Fixed dofs are left
+    as they are (the step holds them at their prescribed velocity)."""
+    f, m = b.force, b.moment
+    if scene.local_damping:
+        f = f + local_damping(f, b.velocity, b.damping)
+        m = m + local_damping(m, b.omega, b.damping)
+    h = 0.5 * dt
+    v = jnp.where(b.fixed[:, :3], b.velocity, b.velocity - f / b.mass[:, None] * h)
+    w = jnp.where(b.fixed[:, 3:], b.omega, b.omega - m / b.inertia[:, None] * h)
+    return b.replace(velocity=v, omega=w)
+
+
 def restart(scene, system, fresh):
     """Evaluate contacts at the current positions (no shear increment) and restart the
     leapfrog stagger. fresh (traced bool): open the energy ledger (a new system), else book
     the jump in stored energy as energy put in, so the balance still closes (after the
     caller changed the state, e.g. make_wet or a new friction). One function for both, so a
-    scene compiles its contact kernels once for either use."""
+    scene compiles its contact kernels once for either use. A system made with full-step
+    velocities (System.full_step, make_system's velocity_time='full') is kicked back half a
+    step here, with the first step's dt, once the forces at x(0) exist (`half_kick_back`);
+    the ledger and the automatic timestep use v(0), before the kick."""
     system, sums, _, _ = evaluate_contacts(scene, system, jnp.zeros((), system.dt.dtype))
     b, _ = _resultants(system, sums, system.bodies)
-    ke = kinetic_energy(b, b.velocity, b.omega)
+    ke = kinetic_energy(b, b.velocity, b.omega)     # v(0) when full_step, else v(-1/2) as given
     e = system.energy
     jump = sums.strain - system.strain
     e = e.replace(kinetic=jnp.where(fresh, ke, e.kinetic), strain=sums.strain,
@@ -60,7 +79,11 @@ def restart(scene, system, fresh):
     system = system.replace(bodies=b, strain=sums.strain, stiffness=sums.stiffness,
                             load=sums.load, bond_strain=sums.bond_strain, energy=e)
     dt = _next_dt(scene, system, b, sums.stiffness)
-    return system.replace(dt=dt, dt_prev=dt)
+    kicked = half_kick_back(scene, b, dt)
+    due = system.full_step
+    b = b.replace(velocity=jnp.where(due, kicked.velocity, b.velocity),
+                  omega=jnp.where(due, kicked.omega, b.omega))
+    return system.replace(bodies=b, dt=dt, dt_prev=dt, full_step=jnp.zeros_like(due))
 
 
 def velocity_kick(scene, system):

@@ -8,7 +8,6 @@ the grid kinds that use them.
 from __future__ import annotations
 
 import dataclasses
-import tomllib
 
 from jaxdem import validation as V
 
@@ -148,13 +147,49 @@ def load_grid_config(path, variant=None) -> GridSetConfig:
 
     Layout: a `[grid]` table with the base set-up, and optional `[variants.NAME]`
     tables whose keys override the base (e.g. the SRT/ASM/MAT set-ups).
+
+    Strict (jaxdem.config): the whole file is checked, every variant included; unknown
+    tables and keys, wrong types and bad values are one ConfigError listing them all. A
+    [tests] table (the calibration loading, procedures.grid_tests) is allowed and left to
+    its loader.
     """
-    with open(path, "rb") as fh:
-        raw = tomllib.load(fh)
+    import difflib
+    from typing import Tuple as T
+    from jaxdem import config as C
+    raw = C.read_toml(path)
+    p = C.Problems(path)
+    types = {"c": T[float, float, float]}
+    top = ("grid", "variants", "tests")
+    if "grid" in raw:
+        base, prefix = raw["grid"], "grid"
+        for k, v in raw.items():
+            if k not in top:
+                p.add(C.unknown(k, v, k, top, ""))
+        if not isinstance(base, dict):
+            p.add(f"grid must be a table ([grid]); got {C.describe(base)}")
+            base = {}
+    else:                                  # a flat file: the top-level keys are the base set-up
+        base, prefix = {k: v for k, v in raw.items() if k not in ("variants", "tests")}, ""
+        names = [f.name for f in dataclasses.fields(GridSetConfig)]
+        if not any(k in names for k in base) and difflib.get_close_matches(
+                "grid", [k for k, v in base.items() if isinstance(v, dict)], n=1):  # [gird]
+            p.add(C.missing_table("grid", base))
+            p.raise_if_any()
     variants = raw.get("variants", {})
-    base = raw.get("grid", {k: v for k, v in raw.items() if k != "variants"})
-    if variant is None:
-        return GridSetConfig.from_dict(base)
-    if variant not in variants:
-        raise V.ConfigError(f"variant {variant!r} not in {path}; available: {sorted(variants)}")
-    return GridSetConfig.from_dict({**base, **variants[variant]})
+    if not isinstance(variants, dict):
+        p.add(f"variants must be a table of [variants.NAME] tables; got {C.describe(variants)}")
+        variants = {}
+    where = {k: C.join(prefix, k) for k in base}
+    out = {None: C.from_table(GridSetConfig, base, prefix, p, types=types, where=where)}
+    for name, vt in variants.items():
+        if not isinstance(vt, dict):
+            p.add(f"variants.{name} must be a table ([variants.{name}]); got {C.describe(vt)}")
+            continue
+        w = dict(where, **{k: f"variants.{name}.{k}" for k in vt})
+        out[name] = C.from_table(GridSetConfig, {**base, **vt}, f"variants.{name}", p,
+                                 types=types, where=w)
+    if variant is not None and variant not in variants:
+        p.add(f"variant {variant!r} not in {path}{C.suggest(variant, variants)}; "
+              f"available: {sorted(variants)}")
+    p.raise_if_any()
+    return out[variant]

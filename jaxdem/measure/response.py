@@ -15,7 +15,14 @@ strains dimensionless, porosity a fraction in [0, 1).
 
 Everything here is plain numpy on the host (inputs are 1-D arrays of records); nothing is
 traced or compiled. Results are small frozen dataclasses whose ``to_dict()`` gives plain
-Python floats, ints, strings and lists, ready for ``json.dumps``.
+Python floats, ints, strings and lists, ready for ``json.dumps`` as strict JSON (a nan or
+inf becomes None: json.dump would write the non-JSON tokens NaN / Infinity).
+
+Unavailable quantities have one representation, here and in the triaxial analysis built on
+these results: a quantity the data cannot give (too few points, a branch that does not
+unload or recover, ...) has the value None (nan in a dataclass field) and a sibling entry
+``<name>_unavailable`` holding the reason, one line of text; an available quantity has no
+such entry. `mark_unavailable` writes it, `unavailable_reasons` collects it.
 """
 from __future__ import annotations
 
@@ -27,7 +34,8 @@ import numpy as np
 from jaxdem.validation import ConfigError, check_finite, check_int, check_range
 
 __all__ = ["ResilientModulus", "DilationOnset", "GainFactor", "resilient_modulus",
-           "dilation_onset", "gain_factor", "gain_factor_curve", "cycle_branches"]
+           "dilation_onset", "gain_factor", "gain_factor_curve", "cycle_branches",
+           "to_zero_deviator", "mark_unavailable", "unavailable_reasons", "json_safe"]
 
 # Slack on "is `at` inside a set's porosity range": only absorbs rounding of a midpoint.
 _RANGE_TOL = 1e-12
@@ -54,7 +62,8 @@ def _pair(name_x, x, name_y, y, min_len):
 
 
 def _plain(v):
-    """Numpy scalars/arrays/tuples/dicts -> plain Python values for JSON."""
+    """Numpy scalars/arrays/tuples/dicts -> plain Python values for strict JSON; a non-finite
+    float becomes None."""
     if isinstance(v, dict):
         return {str(k): _plain(x) for k, x in v.items()}
     if isinstance(v, (tuple, list, np.ndarray)):
@@ -65,12 +74,38 @@ def _plain(v):
         return bool(v)
     if isinstance(v, (int, np.integer)):
         return int(v)
-    return float(v)
+    v = float(v)
+    return v if math.isfinite(v) else None
+
+
+def json_safe(v):
+    """`v` (dicts, lists, numpy values) as plain Python values for strict JSON: nan/inf -> None."""
+    return _plain(v)
+
+
+def mark_unavailable(d, name, reason):
+    """Record in the dict `d` that quantity `name` is unavailable: d[name] = None and
+    d[name + '_unavailable'] = the reason (whitespace collapsed to one line). Returns d."""
+    d[name] = None
+    d[f"{name}_unavailable"] = " ".join(str(reason).split())
+    return d
+
+
+def unavailable_reasons(d):
+    """{name: reason} of the quantities a result dict marks unavailable (its top level)."""
+    return {k[:-len("_unavailable")]: v for k, v in d.items()
+            if k.endswith("_unavailable") and isinstance(v, str)}
 
 
 class _ToDict:
     def to_dict(self):
-        return {f.name: _plain(getattr(self, f.name)) for f in dataclasses.fields(self)}
+        """Plain values; the `unavailable` field ({name: reason}), if any, becomes the
+        `<name>_unavailable` entries (the values themselves are nan, i.e. None, already)."""
+        d = {f.name: _plain(getattr(self, f.name)) for f in dataclasses.fields(self)
+             if f.name != "unavailable"}
+        for name, reason in getattr(self, "unavailable", {}).items():
+            d[f"{name}_unavailable"] = reason
+        return d
 
 
 # --------------------------------------------------------------------------- resilient modulus
@@ -80,7 +115,9 @@ class ResilientModulus(_ToDict):
     """M_R of one unload branch (Pa). `by_fraction` maps the unloaded fraction f of the deviator
     range to the secant from the peak to where that fraction has been removed (Pa); in
     `to_dict()` its keys become strings (as JSON would make them). Strains are
-    compression-positive; `recoverable_strain` = |peak_strain - end_strain|."""
+    compression-positive; `recoverable_strain` = peak_strain - end_strain > 0. n_points:
+    the points of the branch. unavailable: {field: reason} of the fields that are nan
+    (`to_dict()` gives them as None with a `<field>_unavailable` entry)."""
     secant: float
     slope: float
     slope_stderr: float
@@ -91,6 +128,8 @@ class ResilientModulus(_ToDict):
     peak_strain: float
     end_strain: float
     recoverable_strain: float
+    n_points: int = 0
+    unavailable: dict = dataclasses.field(default_factory=dict)
 
 
 def _linfit(x, y):
@@ -114,19 +153,24 @@ def resilient_modulus(eps_a, sigma_d, fractions=(0.1, 0.25, 0.5, 1.0)) -> Resili
 
     eps_a, sigma_d: axial strain and deviator (Pa), compression-positive, in time order; the
     first record is the peak (end of loading, see `cycle_branches`), the last the end of
-    unloading.
+    unloading. At least 2 points: the secant is defined by the two ends alone.
 
-    * secant = (sigma_d[0] - sigma_d[-1]) / |eps_a[0] - eps_a[-1]|, the memo definition over the
-      full unload;
-    * slope, slope_stderr, r2: least-squares d sigma_d / d eps_a over the whole branch;
+    * secant = (sigma_d[0] - sigma_d[-1]) / (eps_a[0] - eps_a[-1]), the memo definition over
+      the full unload; the strain must recover (eps_a[-1] < eps_a[0]), else the modulus would
+      be negative or infinite (ConfigError);
+    * slope, slope_stderr, r2: least-squares d sigma_d / d eps_a over the whole branch; a
+      fit needs 3 points (2 fix the line exactly and leave no residual to estimate an error
+      from), so with 2 they are nan, marked unavailable;
     * by_fraction[f]: secant from the peak to the first point where sigma_d has dropped by
       f (sigma_d[0] - sigma_d[-1]), the crossing linearly interpolated between records so it is
       not quantised by the sampling. physics.md §7 reports that DEM unloads are strongly
       curved (stiffer at first), so M_R depends on f. f = 1 is the end record, i.e. exactly
-      `secant` (even if noise dips below the end stress earlier). nan where the crossing
-      has no strain change from the peak (infinite secant).
+      `secant` (even if noise dips below the end stress earlier). nan (marked unavailable)
+      where the crossing has no strain change from the peak (infinite secant), and for
+      f < 1 on a 2-point branch (the chord would just repeat the secant: no curvature is
+      resolved).
     """
-    eps_a, sigma_d = _pair("eps_a", eps_a, "sigma_d", sigma_d, 3)
+    eps_a, sigma_d = _pair("eps_a", eps_a, "sigma_d", sigma_d, 2)
     fr = check_range("fractions", fractions, lo=0.0, hi=1.0, lo_open=True)
     fr = np.atleast_1d(fr)
     if fr.ndim != 1 or fr.size == 0:
@@ -139,19 +183,37 @@ def resilient_modulus(eps_a, sigma_d, fractions=(0.1, 0.25, 0.5, 1.0)) -> Resili
             f"sigma_d does not unload: sigma_d[-1] = {s1!r} >= sigma_d[0] = {s0!r}; pass the unload "
             f"branch in time order, compression-positive (peak first)")
     e0, e1 = float(eps_a[0]), float(eps_a[-1])
-    rec = abs(e0 - e1)
+    rec = e0 - e1
     if rec == 0:
         raise ConfigError(f"eps_a does not change over the unload branch (eps_a[0] = eps_a[-1] = "
                           f"{e0!r}); the modulus is undefined")
+    if rec < 0:
+        raise ConfigError(
+            f"eps_a does not recover over the unload branch: eps_a[-1] = {e1!r} > eps_a[0] = "
+            f"{e0!r} (compression-positive), so the modulus would be negative; the strain was "
+            f"still growing while the deviator fell")
     secant = drop / rec
-    # rec > 0 means eps_a is not constant, so the fit's sxx > 0.
-    slope, stderr, r2, _, _ = _linfit(eps_a, sigma_d)
+    n = eps_a.size
+    unavailable = {}
+    if n >= 3:
+        # rec > 0 means eps_a is not constant, so the fit's sxx > 0.
+        slope, stderr, r2, _, _ = _linfit(eps_a, sigma_d)
+    else:
+        slope = stderr = r2 = float("nan")
+        for k in ("slope", "slope_stderr", "r2"):
+            unavailable[k] = (f"a least-squares fit needs at least 3 points; the branch has {n} "
+                              f"(the secant alone is defined)")
 
     by_fraction = {}
     for f in fr:
         f = float(f)
         if f == 1.0:
             by_fraction[f] = secant
+            continue
+        if n < 3:
+            by_fraction[f] = float("nan")
+            unavailable["by_fraction"] = (f"f < 1 needs at least 3 points; with {n} the "
+                                          f"interpolated chord would only repeat the secant")
             continue
         target = s0 - f * drop
         # First record at or below the target; it exists since sigma_d[-1] < target.
@@ -162,10 +224,14 @@ def resilient_modulus(eps_a, sigma_d, fractions=(0.1, 0.25, 0.5, 1.0)) -> Resili
         e = eps_a[i - 1] + t * (eps_a[i] - eps_a[i - 1])
         de = abs(e0 - e)
         by_fraction[f] = f * drop / de if de > 0 else float("nan")
+        if not de > 0:
+            unavailable["by_fraction"] = (f"f = {f}: the crossing has no strain change from the "
+                                          f"peak (infinite secant)")
 
     return ResilientModulus(secant=secant, slope=slope, slope_stderr=stderr, r2=r2,
                             by_fraction=by_fraction, peak_stress=s0, end_stress=s1,
-                            peak_strain=e0, end_strain=e1, recoverable_strain=rec)
+                            peak_strain=e0, end_strain=e1, recoverable_strain=rec, n_points=n,
+                            unavailable=unavailable)
 
 
 # --------------------------------------------------------------------------- dilation onset
@@ -174,12 +240,14 @@ def resilient_modulus(eps_a, sigma_d, fractions=(0.1, 0.25, 0.5, 1.0)) -> Resili
 class DilationOnset(_ToDict):
     """Axial strain where eps_v(eps_a) peaks (contractive -> dilative), compression-positive.
     eps_v_max is the peak of the SMOOTHED curve. reached=False (strain, eps_v_max nan, index
-    None) when the curve still contracts at the end of loading. index: record of the smoothed
+    None) when the curve still contracts at the end of loading; `unavailable` then gives the
+    reason for each of them (see the module docstring). index: record of the smoothed
     maximum."""
     strain: float
     eps_v_max: float
     reached: bool
     index: int | None
+    unavailable: dict = dataclasses.field(default_factory=dict)
 
 
 def _moving_average(y, window):
@@ -218,7 +286,10 @@ def dilation_onset(eps_a, eps_v, window=5) -> DilationOnset:
     k = int(np.argmax(s))
     n = s.size
     if k == n - 1:
-        return DilationOnset(strain=float("nan"), eps_v_max=float("nan"), reached=False, index=None)
+        why = ("not reached: the smoothed eps_v(eps_a) still rises at the last loading record "
+               "(the specimen contracts to the end of loading)")
+        return DilationOnset(strain=float("nan"), eps_v_max=float("nan"), reached=False, index=None,
+                             unavailable=dict(strain=why, eps_v_max=why, index=why))
     if k == 0:
         return DilationOnset(strain=float(eps_a[0]), eps_v_max=float(s[0]), reached=True, index=0)
 
@@ -367,7 +438,9 @@ def to_zero_deviator(eps_a, sigma_d):
     crossing. A strain-controlled unload stage back to the start strain overshoots into
     extension when the cycle left a permanent strain; that extension is reloading, not
     recovery, so M_R = sigma_d,cyclic / eps_recoverable (memo Fig. 2) stops at zero
-    deviator. Branches that stay in compression are returned whole."""
+    deviator. Branches that stay in compression are returned whole. The crossing counts as a
+    point: a branch whose first record after the peak is already at or below zero gives 2
+    points (peak, crossing), enough for the secant of `resilient_modulus`, not its slope fit."""
     eps_a, sigma_d = _pair("eps_a", eps_a, "sigma_d", sigma_d, 2)
     below = np.nonzero(sigma_d <= 0.0)[0]
     if below.size == 0 or below[0] == 0:

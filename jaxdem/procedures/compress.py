@@ -7,7 +7,6 @@ stop while the packing relaxes under local damping. Reports wall pressure and po
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 import time
 
@@ -62,7 +61,16 @@ class CompressConfig:
 
     @classmethod
     def from_dict(cls, d):
-        return V.dataclass_from_dict(cls, d, "compress")
+        """From a compress TOML document ({"compress": {...}}, other top-level tables are
+        errors) or its [compress] table, strictly (jaxdem.config): unknown keys, wrong
+        types and bad values are one ConfigError listing them all. For a file:
+        jaxdem.config.load_file(path, CompressConfig.from_dict)."""
+        from jaxdem import config as C
+        p = C.Problems()
+        t, prefix = C.section(d, "compress", p, valid=[f.name for f in dataclasses.fields(cls)])
+        cfg = C.from_table(cls, t, prefix, p)
+        p.raise_if_any()
+        return cfg
 
 
 def _box_state(walls, solid_volume):
@@ -93,7 +101,9 @@ def build(cfg: CompressConfig):
     scene = Scene((PairInteraction("grain-grain", "hill"),), tuple(-0.6 * size), tuple(0.6 * size),
                   skin=0.1 * cfg.d_lo, timestep=TimestepPolicy("auto", safety=cfg.safety),
                   local_damping=True)
-    system = make_system(scene, bodies, walls, (hill_params(fric=cfg.fric, dtype=dtype),))
+    # 'half': the cloud is at rest half a step before its start (keeps the job bit-exact)
+    system = make_system(scene, bodies, walls, (hill_params(fric=cfg.fric, dtype=dtype),),
+                         velocity_time="half")
     return scene, system, size
 
 
@@ -111,8 +121,9 @@ def run(cfg: CompressConfig, out_dir=None, progress=True):
     hist, done = [], 0
     while float(sim.system.time) < t_move:
         if done >= cfg.max_steps:
-            raise RuntimeError(f"compression did not reach porosity {cfg.target_porosity} "
-                               f"within max_steps={cfg.max_steps}")
+            from jaxdem.simulate import ConvergenceError
+            raise ConvergenceError(f"compression did not reach porosity {cfg.target_porosity} "
+                                   f"within max_steps={cfg.max_steps}")
         # stop the walls on time: the remaining travel in steps of the current dt
         left = (t_move - float(sim.system.time)) / float(sim.system.dt)
         k = int(max(1, min(1000, np.ceil(left))))
@@ -144,12 +155,12 @@ def measure(s):
 
 
 def _write(out_dir, sim, rec, summary):
+    from jaxdem.io.atomic import atomic_path, write_json
     from jaxdem.io.hdf5 import save_records
-    os.makedirs(out_dir, exist_ok=True)
-    sim.save(os.path.join(out_dir, "state.h5"))
-    save_records(os.path.join(out_dir, "state.h5"), rec)
-    with open(os.path.join(out_dir, "summary.json"), "w") as fh:
-        json.dump(summary, fh, indent=2)
+    with atomic_path(os.path.join(out_dir, "state.h5")) as tmp:
+        sim.save(tmp)
+        save_records(tmp, rec)
+    write_json(os.path.join(out_dir, "summary.json"), summary)
 
 
 def write_figure(rec, summary, out_dir):
@@ -166,7 +177,7 @@ def write_figure(rec, summary, out_dir):
     ax.set_title(f"{summary['n_grains']} Hertz grains: final {summary['pressure_Pa']/1e3:.0f} kPa, "
                  f"porosity {summary['porosity_box']:.3f}")
     fig.tight_layout()
-    path = os.path.join(out_dir, "pressure.png")
-    fig.savefig(path, dpi=120)
+    from jaxdem.io.atomic import save_figure
+    path = save_figure(fig, os.path.join(out_dir, "pressure.png"), dpi=120)
     plt.close(fig)
     return path

@@ -6,14 +6,58 @@ member, tested on the host between chunks and only after at least one chunk (as 
 `solve` cycles before it tests). Between chunks the driver records, prints progress and
 writes checkpoints; a phase still unconverged after n_lim steps saves the state and raises.
 Subclasses say what the phases are and do; the loop, the records and their storage are here.
+
+Failures keep what was done. Every checkpoint is written atomically (the previous one stays
+until the new one is complete). A body that goes unstable (NaN, energy blow-up, too fast)
+saves the failed state to `fail_path` and raises `InstabilityError` with `.path` and
+`.checkpoint` set. Ctrl-C (SIGINT) is taken at the next chunk boundary, where the state is
+whole: the driver writes its checkpoint there and raises `Interrupted`, from which the same
+command with `--resume` continues exactly (a second Ctrl-C stops at once, keeping the last
+checkpoint).
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import signal
+import threading
 import time
 
 import numpy as np
+
+from jaxdem.simulate import InstabilityError
+
+
+class Interrupted(KeyboardInterrupt):
+    """Ctrl-C taken at a chunk boundary; `.path` holds the state saved there (or None)."""
+
+    def __init__(self, step, path=None):
+        self.step, self.path = step, path
+        super().__init__(f"interrupted at step {step}" + (f"; state saved to {path}" if path else ""))
+
+
+@contextlib.contextmanager
+def deferred_sigint():
+    """While inside, the first SIGINT only sets the flag `flag["hit"]` (the loop stops at its
+    next safe point); a second one raises KeyboardInterrupt at once. Outside the main thread
+    (no signal handling there) the flag never rises."""
+    flag = {"hit": False}
+    if threading.current_thread() is not threading.main_thread():
+        yield flag
+        return
+    old = signal.getsignal(signal.SIGINT)
+
+    def handler(signum, frame):
+        if flag["hit"]:
+            raise KeyboardInterrupt
+        flag["hit"] = True
+
+    signal.signal(signal.SIGINT, handler)
+    try:
+        yield flag
+    finally:
+        signal.signal(signal.SIGINT, old)
 
 
 class PhaseDriver:
@@ -28,8 +72,24 @@ class PhaseDriver:
         """The loop's own state, at the first phase with nothing recorded."""
         self.history, self.phase_log, self._unconverged = [], [], []
         self.phase, self.entered, self.phase_start = 0, False, 0
-        self._rebuilds0 = 0
+        # list counters of earlier Simulations (a resumed process, a rebuilt one) and the
+        # run time of earlier processes: a resumed run reports the whole run's numbers
+        self._prior = dict(rebuilds=0, reallocations=0)
+        self._rebuilds0, self.earlier_s, self.resumed_from = 0, 0.0, None
         self.t0 = time.time()
+
+    def counters(self):
+        """Pair-list rebuilds and reallocations of the whole run (every process, every
+        Simulation it used)."""
+        return {k: v + getattr(self.sim, k) for k, v in self._prior.items()}
+
+    def _retire_sim(self):
+        """Call before replacing `self.sim`: its counts stay in the run's totals."""
+        self._prior = self.counters()
+
+    def elapsed(self):
+        """Seconds of driver run time, earlier processes included."""
+        return self.earlier_s + time.time() - self.t0
 
     @property
     def _step(self):
@@ -67,15 +127,29 @@ class PhaseDriver:
         self.phase, self.entered = int(attrs["phase"]), bool(attrs["entered"])
         self.phase_start = int(attrs["phase_start"])
         self.phase_log = json.loads(attrs["phase_log"])
+        saved = json.loads(attrs.get("counters", "{}"))
+        self._prior = {k: int(saved.get(k, 0)) - getattr(self.sim, k) for k in self._prior}
+        self._rebuilds0 = int(attrs.get("rebuilds0", 0))
+        self.earlier_s = float(attrs.get("elapsed_s", 0.0))
+        self.resumed_from = self._step
 
     def _position(self):
         return dict(phase=self.phase, entered=self.entered, phase_start=self.phase_start,
-                    phase_log=self.phase_log)
+                    phase_log=self.phase_log, counters=self.counters(),
+                    rebuilds0=self._rebuilds0, elapsed_s=self.elapsed())
+
+    def _save_to(self, path):
+        os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+        self.save(path)
 
     def run(self, fail_path=None, until=None, max_steps=None):
         """Run the phases in order. `until` (a phase name) stops once that phase is done;
         `max_steps` stops after that many steps in this call (an interruption: the state is
         then whole, and `save` + a resumed driver continue exactly)."""
+        with deferred_sigint() as flag:
+            return self._run(flag, fail_path, until, max_steps)
+
+    def _run(self, flag, fail_path, until, max_steps):
         last_ckpt = start = self._step
         while self.phase < len(self.phases):
             if until is not None and self.phase > self.phases.index(until):
@@ -91,6 +165,11 @@ class PhaseDriver:
                 ok = taken > 0 and bool(np.all(check()))
                 if not ok and max_steps is not None and self._step - start >= max_steps:
                     return self          # interrupted: the resumed run takes this record
+                if flag["hit"] and not ok:   # Ctrl-C: the same safe point as max_steps
+                    path = self.checkpoint or fail_path
+                    if path:
+                        self._save_to(path)
+                    raise Interrupted(self._step, path)
                 row = self._record()
                 self._say(row, name, force=ok)
                 if ok:
@@ -101,19 +180,27 @@ class PhaseDriver:
                                                       aratio=float(np.max(row["aratio"]))))
                         break
                     if fail_path:
-                        os.makedirs(os.path.dirname(os.path.abspath(fail_path)), exist_ok=True)
-                        self.save(fail_path)
+                        self._save_to(fail_path)
                     raise self._failure(name, row, fail_path)
-                self._advance(min(self._chunk(name), self.n_lim - taken))
+                try:
+                    self._advance(min(self._chunk(name), self.n_lim - taken))
+                except InstabilityError as exc:
+                    exc.path = None
+                    if fail_path:
+                        self._save_to(fail_path)
+                        exc.path = fail_path
+                    exc.checkpoint = (self.checkpoint if self.checkpoint
+                                      and os.path.exists(self.checkpoint) else None)
+                    raise
                 if (self.checkpoint and self.checkpoint_every
                         and self._step - last_ckpt >= self.checkpoint_every):
                     self.save(self.checkpoint)
                     last_ckpt = self._step
             self._leave(name)
+            total = self.counters()["rebuilds"]
             self.phase_log.append(dict(phase=name, start=self.phase_start, end=self._step,
-                                       wall_s=time.time() - self.t0,
-                                       rebuilds=self.sim.rebuilds - self._rebuilds0))
-            self._rebuilds0 = self.sim.rebuilds
+                                       wall_s=self.elapsed(), rebuilds=total - self._rebuilds0))
+            self._rebuilds0 = total
             self._after(name)
             self.phase += 1
             self.entered = False

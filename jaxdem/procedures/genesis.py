@@ -190,46 +190,49 @@ class MaterialConfig:
 
 
 def material_from_dict(raw, base_dir=".", source="") -> MaterialConfig:
-    m = dict(raw.get("material", raw))
-    known = {"name", "grains", "grading", "vessel", "packing", "grid", "precision", "skin", "safety"}
-    extra = set(m) - known
-    if extra:
-        raise V.ConfigError(f"material: unknown field(s) {sorted(extra)}; known: {sorted(known)}")
-    if "name" not in m:
-        raise V.ConfigError("material.name: missing")
-    grid = m.get("grid")
+    """A material from a TOML document ({"material": {...}}) or its [material] table, strictly
+    (jaxdem.config): unknown tables and keys, wrong types and bad values anywhere in it, a
+    missing or invalid grid file, are one ConfigError listing them all."""
+    from typing import Tuple as T
+    from jaxdem import config as C
+    p = C.Problems()
+    keys = [f.name for f in dataclasses.fields(MaterialConfig)]
+    m, prefix = C.section(raw, "material", p, valid=keys)
+    grid = m.get("grid") if isinstance(m, dict) else None
     grid_path = grid_variant = None
+    gpath = C.join(prefix, "grid")
     if grid is not None:
         if not isinstance(grid, dict) or "config" not in grid:
-            raise V.ConfigError("material.grid: need a table with 'config' (grid TOML) and optional 'variant'")
-        bad = set(grid) - {"config", "variant"}
-        if bad:
-            raise V.ConfigError(f"material.grid: unknown field(s) {sorted(bad)}")
-        grid_path = grid["config"]
-        if not os.path.isabs(grid_path):
-            grid_path = os.path.normpath(os.path.join(base_dir, grid_path))
-        if not os.path.exists(grid_path):
-            raise V.ConfigError(f"material.grid.config: file not found: {grid_path}")
-        grid_variant = grid.get("variant")
-    vessel = dict(m.get("vessel", {}))
-    for key in ("size", "center"):
-        if key in vessel:
-            vessel[key] = tuple(vessel[key])
-    return MaterialConfig(
-        name=str(m["name"]),
-        grains=V.dataclass_from_dict(GrainConfig, m.get("grains", {}), "material.grains"),
-        grading=Grading.from_dict(m.get("grading", {})),
-        vessel=V.dataclass_from_dict(VesselConfig, vessel, "material.vessel"),
-        packing=V.dataclass_from_dict(PackingConfig, m.get("packing", {}), "material.packing"),
-        grid=grid_path, grid_variant=grid_variant, precision=m.get("precision", "float64"),
-        skin=float(m.get("skin", 0.0)), safety=float(m.get("safety", 0.8)), source=source,
-        base_dir=os.path.abspath(base_dir))
+            p.add(f"{gpath}: need a table with 'config' (grid TOML) and optional 'variant'; "
+                  f"got {C.describe(grid)}")
+        g = C.from_schema(grid, gpath, {"config": str, "variant": str}, p) if isinstance(grid, dict) else None
+        if g is not None and "config" in g:
+            grid_path = g["config"]
+            if not os.path.isabs(grid_path):
+                grid_path = os.path.normpath(os.path.join(base_dir, grid_path))
+            grid_variant = g.get("variant")
+            if not os.path.exists(grid_path):
+                p.add(f"{gpath}.config: file not found: {grid_path}")
+            else:
+                with p.collect():                # the grid file and the variant must load too
+                    load_grid_config(grid_path, grid_variant)
+    cfg = C.from_table(MaterialConfig, m, prefix, p, skip=("grid",),
+                       types={"grading.bins": T[T[float, float, float], ...]},
+                       given=dict(grid=grid_path, grid_variant=grid_variant, source=source,
+                                  base_dir=os.path.abspath(base_dir)))
+    p.raise_if_any()
+    return cfg
 
 
 def load_material_config(path) -> MaterialConfig:
-    with open(path, "rb") as fh:
-        text = fh.read().decode()
-    return material_from_dict(tomllib.loads(text), os.path.dirname(os.path.abspath(path)), text)
+    """material_from_dict of a TOML file; every problem (file, syntax, tables, keys, values)
+    is one ConfigError naming the file."""
+    from jaxdem import config as C
+    raw, text = C.read_toml_text(path)
+    p = C.Problems(path)
+    with p.collect():
+        return material_from_dict(raw, os.path.dirname(os.path.abspath(path)), text)
+    p.raise_if_any()
 
 
 def material_to_dict(cfg: MaterialConfig) -> dict:
@@ -341,8 +344,9 @@ def build(cfg: MaterialConfig, members=None, grid="make"):
         control = make_control(walls, target=m.pressure, active=False, v_lim=cfg.packing.v_lim,
                                alpha=cfg.packing.servo_alpha, gain_every=cfg.packing.gain_every,
                                calm_every=0, dtype=dtype)
+        # 'half': the cloud is at rest half a step before its start (keeps materials bit-exact)
         systems.append(make_system(scene, bodies, walls, tuple(params), bonds=bonds,
-                                   bond_params=bparams, control=control))
+                                   bond_params=bparams, control=control, velocity_time="half"))
     systems = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *systems)
     info = dict(clouds[0][2], n_grains=int(len(clouds[0][1])),
                 n_grid_balls=0 if grid is None else grid.n_balls,
@@ -601,6 +605,7 @@ class Genesis(PhaseDriver):
         self.sim = _simulation(self.scene, systems, cfg)
         self.monitor = _monitor(self.scene)
         self.deleted = np.zeros(len(self.members), int)
+        self.forced = []
         self._start_phases()
 
     @property
@@ -638,24 +643,40 @@ class Genesis(PhaseDriver):
               f"rebuilds {self.sim.rebuilds} realloc {self.sim.reallocations}  "
               f"({now - self.t0:.0f} s)", flush=True)
 
+    def fingerprint(self):
+        return material_fingerprint(self.cfg, self.members)
+
     def save(self, path):
+        """The whole driver state (systems, records, phase position), atomically."""
+        from jaxdem.io.atomic import atomic_path
         from jaxdem.io.hdf5 import save_records
         attrs = dict(kind="genesis-checkpoint", config_toml=self.cfg.source,
                      config_json=json.dumps(material_to_dict(self.cfg)), deleted=[int(v) for v in self.deleted],
-                     members=[dataclasses.asdict(m) for m in self.members], **self._position())
-        self.sim.save(path, attrs=attrs)
-        if self.history:
-            save_records(path, self.records())
+                     members=[dataclasses.asdict(m) for m in self.members],
+                     fingerprint=self.fingerprint(), **self._position())
+        with atomic_path(path) as tmp:
+            self.sim.save(tmp, attrs=attrs)
+            if self.history:
+                save_records(tmp, self.records())
 
     @classmethod
-    def resume(cls, path, cfg: MaterialConfig, **kw):
+    def resume(cls, path, cfg: MaterialConfig, force=False, **kw):
+        """Continue the checkpoint at `path` with `cfg`; a checkpoint made by another config
+        or code version is refused (MismatchError naming the fields) unless force, and
+        the differences are then kept in `.forced`."""
+        from jaxdem.io import fingerprint as fp
         from jaxdem.io.hdf5 import load_attrs
-        attrs = load_attrs(path, "system")
+        attrs = load_attrs(path, "system", kind="genesis-checkpoint")
         members = [Member(**m) for m in json.loads(attrs["members"])]
+        forced = fp.require_same(fp.read(attrs), material_fingerprint(cfg, members),
+                                 f"the checkpoint {path}", force,
+                                 "start over (drop --resume, or another --out) or pass --force "
+                                 "to continue it anyway")
         g = cls(cfg, members, state=path, **kw)
         g._restore_position(attrs)
         g.deleted = np.asarray(json.loads(attrs["deleted"]), int)
         g.history = g._load_history(path)
+        g.forced = forced
         return g
 
     def _delete_escaped(self):
@@ -673,9 +694,9 @@ class Genesis(PhaseDriver):
             print(f"[{self.cfg.name}] deleting {int(counts[0])} grains expelled while calming",
                   flush=True)
         new = remove_bodies(member_system(sys_, 0), ~out[0])
+        self._retire_sim()
         self.sim = _simulation(self.scene, jax.tree_util.tree_map(lambda a: a[None], new), self.cfg)
         self.sim.apply(lambda s: s)          # forces without the deleted grains
-        self._rebuilds0 = 0
 
     # -- the phases (driver.PhaseDriver runs them) -------------------------------------
     @property
@@ -722,21 +743,38 @@ def member_system(systems, k):
     return jax.tree_util.tree_map(lambda a: a[k], systems)
 
 
+def material_fingerprint(cfg: MaterialConfig, members=None) -> dict:
+    """The fingerprint (jaxdem.io.fingerprint) of a genesis: every value of the material
+    config, the grid set's values in place of its file path, and the members."""
+    from jaxdem.io import fingerprint as fp
+    members = [default_member(cfg)] if members is None else members
+    m = dict(material_to_dict(cfg)["material"])
+    # n_lim only says when to give up: a run resumed with a larger one continues the same run
+    m["packing"] = {k: v for k, v in m["packing"].items() if k != "n_lim"}
+    if cfg.grid is not None:
+        gcfg = load_grid_config(cfg.grid, cfg.grid_variant)
+        m["grid"] = dict(variant=cfg.grid_variant, set=dataclasses.asdict(gcfg))
+    return fp.make(dict(material=m, members=[dataclasses.asdict(k) for k in members]))
+
+
 # -- materials on disk --------------------------------------------------------------------
 
 def save_material(path, gen: Genesis, member=0, summary=None):
     """Every body, bond, contact (with its shear and moisture history), the walls and servo
     state of one member, with the config text, as HDF5 (bit-exact)."""
     from jaxdem.io.hdf5 import save_records, save_tree
+    from jaxdem.io.atomic import atomic_path
     s = member_system(gen.sim.systems, member)
     attrs = dict(kind="material", name=gen.cfg.name, config_toml=gen.cfg.source,
                  config_dir=gen.cfg.base_dir, config_json=json.dumps(material_to_dict(gen.cfg)),
                  member=dataclasses.asdict(gen.members[member]),
+                 fingerprint=material_fingerprint(gen.cfg, [gen.members[member]]),
                  scene=repr(gen.scene), summary=summary or {})
-    save_tree(path, s, "system", attrs=attrs, mode="w")
     rec = gen.records()
-    if rec:
-        save_records(path, jax.tree_util.tree_map(lambda a: a[:, member] if a.ndim > 1 else a, rec))
+    with atomic_path(path) as tmp:
+        save_tree(tmp, s, "system", attrs=attrs, mode="w")
+        if rec:
+            save_records(tmp, jax.tree_util.tree_map(lambda a: a[:, member] if a.ndim > 1 else a, rec))
 
 
 def load_material(path, cfg: MaterialConfig | None = None, base_dir=None):
@@ -744,7 +782,7 @@ def load_material(path, cfg: MaterialConfig | None = None, base_dir=None):
     unless given (relative grid paths resolve against base_dir, by default the folder of
     the config the material was made from)."""
     from jaxdem.io.hdf5 import load_attrs, load_tree
-    attrs = load_attrs(path, "system")
+    attrs = load_attrs(path, "system", kind="material")
     if cfg is None:
         base_dir = base_dir or attrs.get("config_dir", ".")
         raw = (json.loads(attrs["config_json"]) if "config_json" in attrs
@@ -757,32 +795,42 @@ def load_material(path, cfg: MaterialConfig | None = None, base_dir=None):
 
 
 def run_genesis(cfg: MaterialConfig, out_dir=None, progress=True, checkpoint_every=None,
-                resume=False, members=None):
-    """Genesis of one material: phases, then material.h5, summary.json and figures in out_dir."""
+                resume=False, members=None, force=False):
+    """Genesis of one material: phases, then figures, summary.json and material.h5 in out_dir.
+
+    With an out_dir the run keeps out_dir/checkpoint.h5 (written atomically at every phase
+    change, every `checkpoint_every` steps and on Ctrl-C). resume: continue that checkpoint
+    if there is one; it must come from the same config and code (force: continue anyway,
+    the differences recorded in the summary as `forced_mismatch`). material.h5 is written
+    last, atomically: its presence means the genesis finished; the checkpoint then goes."""
     t0 = time.time()
     ckpt = os.path.join(out_dir, "checkpoint.h5") if out_dir else None
     if out_dir:
         os.makedirs(out_dir, exist_ok=True)
     if resume and ckpt and os.path.exists(ckpt):
-        gen = Genesis.resume(ckpt, cfg, progress=progress, checkpoint=ckpt,
+        gen = Genesis.resume(ckpt, cfg, force=force, progress=progress, checkpoint=ckpt,
                              checkpoint_every=checkpoint_every)
+        if progress:
+            print(f"[{cfg.name}] resuming {ckpt} at step {gen.resumed_from}", flush=True)
     else:
-        gen = Genesis(cfg, members, progress=progress, checkpoint=ckpt if checkpoint_every else None,
+        gen = Genesis(cfg, members, progress=progress, checkpoint=ckpt,
                       checkpoint_every=checkpoint_every)
     fail = os.path.join(out_dir, "failed_state.h5") if out_dir else None
     gen.run(fail_path=fail)
     reports = [material_report(gen.scene, member_system(gen.sim.systems, k), gen.member_regions(k))
                for k in range(len(gen.members))]
     summary = dict(name=cfg.name, members=[dataclasses.asdict(m) for m in gen.members],
-                   cloud=gen.info, deleted_grains=[int(v) for v in gen.deleted], phases=gen.phase_log, run_time_s=time.time() - t0,
-                   rebuilds=gen.sim.rebuilds, reallocations=gen.sim.reallocations,
-                   precision=cfg.precision, report=reports[0] if len(reports) == 1 else reports)
+                   cloud=gen.info, deleted_grains=[int(v) for v in gen.deleted], phases=gen.phase_log,
+                   run_time_s=time.time() - t0, earlier_run_time_s=gen.earlier_s,
+                   resumed_from_step=gen.resumed_from, forced_mismatch=gen.forced,
+                   **gen.counters(), precision=cfg.precision, fingerprint=gen.fingerprint(),
+                   report=reports[0] if len(reports) == 1 else reports)
     if out_dir:
+        from jaxdem.io.atomic import write_json
+        summary["figures"] = write_figures(gen, out_dir)
+        write_json(os.path.join(out_dir, "summary.json"), summary)
         save_material(os.path.join(out_dir, "material.h5"), gen, 0, summary=dict(
             porosity=reports[0]["porosity"], n_grains=reports[0]["n_grains"]))
-        summary["figures"] = write_figures(gen, out_dir)
-        with open(os.path.join(out_dir, "summary.json"), "w") as fh:
-            json.dump(summary, fh, indent=2)
         if ckpt and os.path.exists(ckpt):
             os.remove(ckpt)          # the material supersedes the checkpoint
     return summary, gen
@@ -796,6 +844,8 @@ def write_figures(gen: Genesis, out_dir):
     import matplotlib.pyplot as plt
     from matplotlib.collections import PatchCollection
     from matplotlib.patches import Circle
+
+    from jaxdem.io.atomic import save_figure
     rec = gen.records()
     paths = []
     fig, ax = plt.subplots(figsize=(6.5, 4))
@@ -820,7 +870,7 @@ def write_figures(gen: Genesis, out_dir):
     ax.legend(loc="upper left", fontsize=8)
     fig.tight_layout()
     p = os.path.join(out_dir, "mean_stress.png")
-    fig.savefig(p, dpi=120)
+    save_figure(fig, p, dpi=120)
     plt.close(fig)
     paths.append(p)
 
@@ -858,7 +908,7 @@ def write_figures(gen: Genesis, out_dir):
     fig.suptitle(f"{gen.cfg.name} at the end of genesis: {int(gr.sum())} grains")
     fig.tight_layout()
     p = os.path.join(out_dir, "material.png")
-    fig.savefig(p, dpi=120)
+    save_figure(fig, p, dpi=120)
     plt.close(fig)
     paths.append(p)
     return paths

@@ -19,10 +19,8 @@ system's bond parameters.
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 import time
-import tomllib
 
 import jax
 import jax.numpy as jnp
@@ -35,9 +33,18 @@ from jaxdem.dynamics.step import average_ratio
 from jaxdem.grid import (CORE, JOIN, MID, NODE, PB_BIAXIAL, STRING, TIP, GridSet,
                          generate_grid_set, load_grid_config)
 from jaxdem.scene import BondInteraction, Scene, TimestepPolicy, make_system
-from jaxdem.simulate import Simulation
+from jaxdem.simulate import ConvergenceError, Simulation
 
 RIB_ROLES = (CORE, MID, TIP, STRING)
+
+
+class GridTestError(ConvergenceError):
+    """A grid test did not reach its strain or equilibrium within max_steps; `.sim` holds
+    the state, `.path` where run_grid_test saved it."""
+
+    def __init__(self, msg, sim=None, path=None):
+        self.sim, self.path = sim, path
+        super().__init__(msg + (f"; state saved to {path}" if path else ""))
 TESTS = ("srt", "asm", "mat")
 
 
@@ -77,14 +84,37 @@ def load_test_setup(path, test):
     """(GridSetConfig, GridTestConfig) for `test` from a grid TOML: the variant named like
     the test when the file has one, and the [tests.<test>] table (or [tests]) for loading."""
     V.check_choice("test", test, TESTS)
-    with open(path, "rb") as fh:
-        raw = tomllib.load(fh)
-    variant = test if test in raw.get("variants", {}) else None
-    grid_cfg = load_grid_config(path, variant)
+    from jaxdem import config as C
+    raw = C.read_toml(path)
+    p = C.Problems(path)
+    variants = raw.get("variants", {})
+    variant = test if isinstance(variants, dict) and test in variants else None
+    grid_cfg = None
+    with p.collect():                      # the grid part: the whole file, every variant
+        grid_cfg = load_grid_config(path, variant)
+    # [tests]: keys common to every test and a [tests.<test>] table per test; all three
+    # tests' set-ups are checked, whichever is loaded
     tests = raw.get("tests", {})
-    common = {k: v for k, v in tests.items() if not isinstance(v, dict)}
-    common.update(tests.get(test, {}))
-    return grid_cfg, V.dataclass_from_dict(GridTestConfig, common, f"[tests] in {path}:")
+    if not isinstance(tests, dict):
+        p.add(f"tests must be a table ([tests]); got {C.describe(tests)}")
+        tests = {}
+    fields = [f.name for f in dataclasses.fields(GridTestConfig)]
+    common = {}
+    for k, v in tests.items():
+        if k in TESTS:
+            if not isinstance(v, dict):
+                p.add(f"tests.{k} must be a table ([tests.{k}]); got {C.describe(v)}")
+        elif k in fields:
+            common[k] = v
+        else:
+            p.add(C.unknown(f"tests.{k}", v, k, fields + list(TESTS), "tests"))
+    out = {}
+    for t in TESTS:
+        own = tests.get(t) if isinstance(tests.get(t), dict) else {}
+        where = {**{k: f"tests.{k}" for k in common}, **{k: f"tests.{t}.{k}" for k in own}}
+        out[t] = C.from_table(GridTestConfig, {**common, **own}, f"tests.{t}", p, where=where)
+    p.raise_if_any()
+    return grid_cfg, out[test]
 
 
 # -- scene --------------------------------------------------------------------------------
@@ -115,7 +145,9 @@ def grid_system(grid: GridSet, fixed, prescribed, applied_force=None, length_mod
     scene = Scene((), tuple(lo - margin), tuple(hi + margin), skin=0.5 * cfg.D_n,
                   timestep=TimestepPolicy("auto", dt_max=1e-4), local_damping=cfg.damp > 0,
                   bonds=(BondInteraction("grid", law),))
-    system = make_system(scene, bodies, bonds=(grid.bonds.T,), bond_params=(params,))
+    # 'half': the grid is at rest until its load / clamp motion starts at t = 0 (bit-exact)
+    system = make_system(scene, bodies, bonds=(grid.bonds.T,), bond_params=(params,),
+                         velocity_time="half")
     return scene, system
 
 
@@ -188,7 +220,8 @@ def _tension_run(grid, tcfg, fixed_mask, moving_mask, gauge, dtype):
             sim.run(min(k, 4096))
             steps += min(k, 4096)
             if steps > tcfg.max_steps:
-                raise V.ConfigError(f"test did not reach its strain within max_steps={tcfg.max_steps}")
+                raise GridTestError(f"the test did not reach its strain {tcfg.max_strain} within "
+                                    f"max_steps = {tcfg.max_steps}", sim)
         s = sim.system
         x = np.asarray(s.bodies.position)[moving_mask, 0].mean()
         f = -float(np.sum(np.asarray(s.bodies.force)[moving_mask, 0]))
@@ -269,8 +302,11 @@ def asm(grid: GridSet, tcfg: GridTestConfig, dtype=jnp.float64, force=None):
     scene, system = grid_system(grid, fixed, np.zeros((len(x), 6)), applied,
                                 length_mode=tcfg.beam_length, dtype=dtype)
     sim = Simulation(scene, system, chunk=512)
-    steps = sim.run_until(lambda s: average_ratio(s) < tcfg.equilibrium, tcfg.max_steps,
-                          every=4000, name=f"static equilibrium (average ratio < {tcfg.equilibrium})")
+    try:
+        steps = sim.run_until(lambda s: average_ratio(s) < tcfg.equilibrium, tcfg.max_steps,
+                              every=4000, name=f"static equilibrium (average ratio < {tcfg.equilibrium})")
+    except ConvergenceError as exc:
+        raise GridTestError(str(exc), sim) from None
     right = loaded[np.argmax(rel[loaded, 0])]
     r = float(dist[right])
     dy = float(np.asarray(sim.system.bodies.position)[right, 1] - x[right, 1])
@@ -290,21 +326,35 @@ def run_grid_test(path, test, out_dir=None, **overrides):
     grid_cfg, tcfg = load_test_setup(path, test)
     if overrides:
         tcfg = dataclasses.replace(tcfg, **overrides)
+    from jaxdem.procedures import quasistatic as QS     # too fast to be quasi-static: warn/refuse
+    qs_warnings = QS.check_grid_test(test, grid_cfg, tcfg, say=test.upper())
     dtype = jnp.float64 if tcfg.precision == "float64" else jnp.float32
     if dtype == jnp.float64 and not jax.config.jax_enable_x64:
         jax.config.update("jax_enable_x64", True)
     t0 = time.time()
+    if out_dir:                  # before the test: an unwritable folder must not lose a run
+        from jaxdem.io.atomic import check_writable
+        check_writable(out_dir)
     grid = generate_grid_set(grid_cfg)
-    out, sim = RUNNERS[test](grid, tcfg, dtype)
+    try:
+        out, sim = RUNNERS[test](grid, tcfg, dtype)
+    except GridTestError as exc:
+        if not (out_dir and exc.sim is not None):
+            raise
+        from jaxdem.io.atomic import atomic_path
+        path = os.path.join(out_dir, "failed_state.h5")
+        with atomic_path(path) as tmp:
+            exc.sim.save(tmp, attrs=dict(kind="grid-test-failed", test=test))
+        raise GridTestError(str(exc), path=path) from None
     out.update(config=str(path), grid_kind=int(grid_cfg.kind), n_balls=grid.n_balls,
                n_bonds=grid.n_bonds, beam_length=tcfg.beam_length, steps_total=int(sim.system.step),
                grid_strain_energy_J=float(sim.system.bond_strain), run_time_s=time.time() - t0,
                setup=dataclasses.asdict(tcfg))
+    out["warnings"] = qs_warnings
     if out_dir:
-        os.makedirs(out_dir, exist_ok=True)
-        with open(os.path.join(out_dir, "summary.json"), "w") as fh:
-            json.dump(out, fh, indent=2)
+        from jaxdem.io.atomic import write_json
         out["figures"] = write_figures(out, grid, sim, out_dir)
+        write_json(os.path.join(out_dir, "summary.json"), out)
     return out
 
 
@@ -338,7 +388,9 @@ def write_figures(out, grid, sim, out_dir):
 
 def _save(fig, path):
     import matplotlib.pyplot as plt
+
+    from jaxdem.io.atomic import save_figure
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save_figure(fig, path, dpi=120)
     plt.close(fig)
     return path

@@ -25,7 +25,6 @@ import dataclasses
 import json
 import os
 import time
-import tomllib
 from functools import lru_cache
 from typing import Tuple
 
@@ -46,6 +45,7 @@ from jaxdem.measure.response import (cycle_branches, dilation_onset, resilient_m
                                      to_zero_deviator)
 from jaxdem.procedures.driver import PhaseDriver
 from jaxdem.procedures.moisture import check_wet, make_wet
+from jaxdem.procedures import quasistatic as QS
 from jaxdem.simulate import ConvergenceError, Simulation, batched_criterion
 
 
@@ -96,6 +96,7 @@ class TestConfig:
         V.check_range("test.cycle_strain", self.cycle_strain, 0.0, 0.2, lo_open=True)
         if not self.stages or any(s == 0 for s in self.stages):
             raise V.ConfigError(f"test.stages: need one or more non-zero strain multipliers; got {self.stages}")
+        QS.check_strain_targets(self.stages, self.cycle_strain)    # |cumulative target| <= 0.2
         V.check_range("test.tol_pressure", self.tol_pressure, 0.0, 1.0, True, True)
         V.check_range("test.seat_aratio", self.seat_aratio, 0.0, 1.0, True, True)
         V.check_range("test.tol_strain", self.tol_strain, 0.0, 0.5, True, True)
@@ -123,25 +124,35 @@ class TriaxialConfig:
 
 
 def triaxial_from_dict(raw, base_dir=".", source="") -> TriaxialConfig:
-    t = raw.get("triaxial", raw)
-    known = {f.name for f in dataclasses.fields(TestConfig)}
-    test = dict(t.get("test", {}))
-    bad = set(test) - known
-    if bad:
-        raise V.ConfigError(f"triaxial.test: unknown field(s) {sorted(bad)}; valid: {sorted(known)}")
-    for key in ("name", "material"):
-        if key not in t:
-            raise V.ConfigError(f"triaxial.{key} is required")
-    return TriaxialConfig(str(t["name"]), str(t["material"]), TestConfig(**test), source, base_dir)
+    """A triaxial config from a TOML document ({"triaxial": {...}}) or its [triaxial] table,
+    strictly (jaxdem.config): unknown tables/keys, wrong types (NaN/inf in stages too) and
+    bad values are one ConfigError listing them all."""
+    from jaxdem import config as C
+    p = C.Problems()
+    keys = [f.name for f in dataclasses.fields(TriaxialConfig)]
+    t, prefix = C.section(raw, "triaxial", p, valid=keys)
+    cfg = C.from_table(TriaxialConfig, t, prefix, p, given=dict(source=source, base_dir=base_dir))
+    p.raise_if_any()
+    return cfg
 
 
 def load_triaxial_config(path) -> TriaxialConfig:
-    with open(path, "rb") as fh:
-        text = fh.read()
-    cfg = triaxial_from_dict(tomllib.loads(text.decode()), os.path.dirname(os.path.abspath(path)),
-                             text.decode())
-    if not os.path.exists(cfg.material_path):
-        raise V.ConfigError(f"triaxial.material: {cfg.material_path} does not exist")
+    """triaxial_from_dict of a TOML file whose material (relative to the file) must exist;
+    every problem is one ConfigError naming the file."""
+    from jaxdem import config as C
+    raw, text = C.read_toml_text(path)
+    base = os.path.dirname(os.path.abspath(path))
+    p = C.Problems(path)
+    cfg = None
+    with p.collect():
+        cfg = triaxial_from_dict(raw, base, text)
+    t, prefix = C.section(raw, "triaxial", C.Problems())
+    mat = t.get("material") if isinstance(t, dict) else None
+    if isinstance(mat, str):
+        mpath = os.path.normpath(os.path.join(base, mat))
+        if not os.path.exists(mpath):
+            p.add(f"{C.join(prefix, 'material')}: {mpath} does not exist")
+    p.raise_if_any()
     return cfg
 
 
@@ -305,6 +316,7 @@ class Triaxial(PhaseDriver):
             V.check_nonnegative(f"member {k}: suction", m.suction)
             V.check_range(f"member {k}: strain_rate", m.strain_rate, lo=0.0, lo_open=True)
             V.check_range(f"member {k}: cycle_strain", m.cycle_strain, 0.0, 0.2, lo_open=True)
+        QS.check_triaxial(test, self.members, QS.grain_properties(systems))   # refusals only
         first = jax.tree_util.tree_map(lambda a: a[0], systems)
         if any(m.suction > 0 for m in self.members):
             check_wet(first, scene, max(m.suction for m in self.members), test.wet_gap)
@@ -422,25 +434,31 @@ class Triaxial(PhaseDriver):
                 if name == "seat" else batched_criterion(finished))
         return lambda: np.asarray(crit(self.sim.systems))
 
+    fingerprint = None      # set by run_triaxial: what made this test (saved with its state)
+
     def save(self, path):
+        """The whole driver state, atomically (the previous file stays until this is whole)."""
+        from jaxdem.io.atomic import atomic_path
         from jaxdem.io.hdf5 import save_records, save_tree
         attrs = dict(kind="triaxial-checkpoint", members=[dataclasses.asdict(m) for m in self.members],
-                     unconverged=self._unconverged, **self._position())
-        self.sim.save(path, attrs=attrs)
-        save_tree(path, self.x0, "x0")
-        if self.history:
-            save_records(path, self.records())
-        if self.traces:
-            save_records(path, self.trace(), group="trace")
+                     unconverged=self._unconverged, fingerprint=self.fingerprint or {},
+                     **self._position())
+        with atomic_path(path) as tmp:
+            self.sim.save(tmp, attrs=attrs)
+            save_tree(tmp, self.x0, "x0")
+            if self.history:
+                save_records(tmp, self.records())
+            if self.traces:
+                save_records(tmp, self.trace(), group="trace")
 
     def restore(self, path):
         """Continue from a checkpoint written by `save` (same test, scene and members)."""
         from jaxdem.io.hdf5 import load_attrs, load_tree
         # the saved pair lists and x_ref stay valid (the skin guard is relative to x_ref), and
         # keeping them, not a rebuilt list in another order, makes the resumed run bit-exact
-        self.sim.adopt(load_tree(path, self.sim.systems, "system"))
+        self.sim.adopt(load_tree(path, self.sim.systems, "system", kind="triaxial-checkpoint"))
         self.x0 = load_tree(path, self.x0, "x0")
-        attrs = load_attrs(path, "system")
+        attrs = load_attrs(path, "system", kind="triaxial-checkpoint")
         self._restore_position(attrs)
         self._unconverged.extend(json.loads(attrs.get("unconverged", "[]")))
         self.history = self._load_history(path)
@@ -492,41 +510,86 @@ def analyse(trace, rec, member=0):
     resilient modulus (secant and slope over the unload branch from the peak to zero
     deviator; the secant also over the whole unload stage), deviator stress at the peak
     strain, dilation onset. Measurement-based MR from the records (spheres' stress, grains'
-    displacement-gradient strain; the record nearest the peak stands for it). Porosity and
-    wet bridges from the first loading record. The first two stages form the cycle."""
+    displacement-gradient strain; the last loading record stands for the peak). Porosity and
+    wet bridges from the first loading record. The first two stages form the cycle.
+
+    Essential, so a ConfigError if they cannot be computed (without them the test has no
+    result): the cycle split, porosity and confinement, the peak strain and deviator, and
+    the wall-based MR secant (`resilient_modulus_Pa`, the headline number). Optional, so
+    reported unavailable, never raised: the slope fit, the whole-stage secant, the
+    measurement-based MR (from the coarser records, every record_every steps: its unload
+    branch may reach zero deviator within a record or two) and the dilation onset (also when
+    not reached). Unavailable means the value None and a `<key>_unavailable` entry with the
+    reason (jaxdem.measure.response). The dict is strict JSON: no nan or inf."""
+    from jaxdem.measure.response import json_safe, mark_unavailable
     tr, r = _member(trace, member), _member(rec, member)
     on = tr["stage"] >= 0
     load, unload = cycle_branches(tr["stage"][on])
     eps_a, q, eps_v = -tr["eps_a"][on], -tr["sigma_d"][on], -tr["eps_v"][on]
-    mr = resilient_modulus(*to_zero_deviator(eps_a[unload], q[unload]))
-    mr_stage = resilient_modulus(eps_a[unload], q[unload])
-    e_load, v_load = _increasing(eps_a[load], eps_v[load])
-    window = max(5, 2 * (len(e_load) // 100) + 1)       # ~2 % of the branch, odd
-    dil = dilation_onset(e_load, v_load, window=window)
+    try:
+        mr = resilient_modulus(*to_zero_deviator(eps_a[unload], q[unload]))
+    except V.ConfigError as exc:
+        raise V.ConfigError(f"analyse (member {member}): the wall-based resilient modulus, the "
+                            f"test's result, cannot be computed from the per-step trace: {exc}") from exc
     ron = r["stage"] >= 0
-    _, runload = cycle_branches(r["stage"][ron])
-    ms, me = r["meas_stress"][ron], r["meas_strain"][ron]
-    q_meas = -(ms[:, 2, 2] - 0.5 * (ms[:, 0, 0] + ms[:, 1, 1]))
-    mr_meas = resilient_modulus(*to_zero_deviator(-me[runload, 2, 2], q_meas[runload]))
     first = np.nonzero(ron)[0][0]
     peak = np.nonzero(on)[0][load][-1]
-    return dict(
+    out = dict(
         porosity=float(r["porosity"][first]),
         confinement_Pa=float(-r["sigma_r"][first]),
         peak_axial_strain=float(eps_a[load][-1]),
         deviator_at_peak_Pa=float(q[load][-1]),
         lateral_stress_at_peak_Pa=float(-tr["sigma_r"][peak]),
         max_servo_error_loading=float(np.max(tr["servo_error"][on])),
-        resilient_modulus_Pa=float(mr.secant), resilient_modulus_slope_Pa=float(mr.slope),
-        resilient_modulus=mr.to_dict(),
-        resilient_modulus_whole_stage_Pa=float(mr_stage.secant),
-        resilient_modulus_measured_Pa=float(mr_meas.secant),
-        resilient_modulus_measured=mr_meas.to_dict(),
-        dilation_onset_strain=float(dil.strain), dilation_reached=bool(dil.reached),
+        resilient_modulus_Pa=float(mr.secant), resilient_modulus_slope_Pa=float(mr.slope))
+    if "slope" in mr.unavailable:
+        mark_unavailable(out, "resilient_modulus_slope_Pa", mr.unavailable["slope"])
+    out["resilient_modulus"] = mr.to_dict()
+
+    def optional(keys, compute, what):
+        """out[keys] = compute(), or each marked unavailable with the ConfigError's reason."""
+        try:
+            out.update(zip(keys, compute()))
+        except V.ConfigError as exc:
+            for k in keys:
+                mark_unavailable(out, k, f"{what}: {exc}")
+
+    optional(["resilient_modulus_whole_stage_Pa"],
+             lambda: [resilient_modulus(eps_a[unload], q[unload]).secant],
+             "wall-based unload stage")
+
+    def measured():
+        _, runload = cycle_branches(r["stage"][ron])
+        ms, me = r["meas_stress"][ron], r["meas_strain"][ron]
+        q_meas = -(ms[:, 2, 2] - 0.5 * (ms[:, 0, 0] + ms[:, 1, 1]))
+        m = resilient_modulus(*to_zero_deviator(-me[runload, 2, 2], q_meas[runload]))
+        return [m.secant, m.to_dict()]
+    optional(["resilient_modulus_measured_Pa", "resilient_modulus_measured"], measured,
+             "measurement-based unload branch of the records (peak record to zero deviator)")
+
+    e_load, v_load = _increasing(eps_a[load], eps_v[load])
+    window = max(5, 2 * (len(e_load) // 100) + 1)       # ~2 % of the branch, odd
+    optional(["dilation"], lambda: [dilation_onset(e_load, v_load, window=window)],
+             "wall-based loading branch")
+    dil = out.pop("dilation")
+    if dil is None:                      # could not be computed: both keys unavailable
+        why = out.pop("dilation_unavailable")
+        for k in ("dilation_onset_strain", "dilation_reached"):
+            mark_unavailable(out, k, why)
+    else:
+        out["dilation_onset_strain"] = float(dil.strain)
+        out["dilation_reached"] = bool(dil.reached)
+        if not dil.reached:              # a result, not a failure; still no onset strain
+            mark_unavailable(out, "dilation_onset_strain", dil.unavailable["strain"])
+    out.update(
         volumetric_strain_at_peak=float(eps_v[load][-1]),
         wet_bridges_start=int(r["wet_bridges"][first]),
         wet_bridges_end=int(r["wet_bridges"][-1]),
         steps=int(tr["step"][-1]), loading_steps=int(on.sum()))
+    for k, v in list(out.items()):      # strict JSON: a stray nan/inf is unavailable too
+        if isinstance(v, float) and not np.isfinite(v):
+            mark_unavailable(out, k, f"not finite ({v!r})")
+    return json_safe(out)
 
 
 # -- running a config ---------------------------------------------------------------------
@@ -539,44 +602,108 @@ def scene_for_test(scene, wet: bool):
     return dataclasses.replace(scene, interactions=tuple(inter))
 
 
-def prepare_material(cfg: TriaxialConfig, mdir=None, progress=True, resume=False, remake=False):
+def is_material_file(path) -> bool:
+    """A saved material (HDF5 content, whatever the file is called) rather than a material
+    config (TOML). A file named like HDF5 (.h5, .hdf5) that is not HDF5 is a StateFileError,
+    not a TOML to parse."""
+    import h5py
+    from jaxdem.io.hdf5 import StateFileError
+    if os.path.isfile(path) and h5py.is_hdf5(path):
+        return True
+    if os.path.splitext(path)[1].lower() in (".h5", ".hdf5"):
+        raise StateFileError(f"{path}: not an HDF5 file (a saved material is expected here)")
+    return False
+
+
+def material_precision(path) -> str:
+    """'float32' or 'float64': the precision of a material config or of a saved material."""
+    from jaxdem.procedures.genesis import load_material_config
+    if is_material_file(path):
+        from jaxdem.io.hdf5 import load_attrs
+        raw = json.loads(load_attrs(path, "system", kind="material")["config_json"])
+        return raw.get("material", raw).get("precision", "float64")
+    return load_material_config(path).precision
+
+
+def prepare_material(cfg: TriaxialConfig, mdir=None, progress=True, resume=False, remake=False,
+                     force=False):
     """(scene, system, material cfg, material summary): a saved material, or the genesis of
-    a material config into the folder mdir (reused when its material.h5 is already there,
-    unless remake: then made again from the start)."""
-    from jaxdem.procedures.genesis import load_material, load_material_config, run_genesis
+    a material config into the folder mdir. A material.h5 already there is reused when its
+    fingerprint matches the config (a mismatch is refused, unless force), unless remake:
+    then it is made again from the start."""
+    from jaxdem.io import fingerprint as fp
+    from jaxdem.io.hdf5 import load_attrs
+    from jaxdem.procedures.genesis import (load_material, load_material_config,
+                                           material_fingerprint, run_genesis)
     path = cfg.material_path
-    if path.endswith(".h5"):
+    if is_material_file(path):
         scene, system, mcfg, _ = load_material(path)
-        return scene, system, mcfg, dict(material=path)
+        return scene, system, mcfg, dict(material=path, fingerprint=fp.read(load_attrs(path, "system")))
     mcfg = load_material_config(path)
-    done = mdir and os.path.exists(os.path.join(mdir, "material.h5")) and not remake
-    if done:
-        if progress:
-            print(f"[{cfg.name}] using the material in {mdir}", flush=True)
-        with open(os.path.join(mdir, "summary.json")) as fh:
-            msum = json.load(fh)
-    else:
-        msum, _ = run_genesis(mcfg, mdir, progress=progress, resume=resume and not remake,
-                              checkpoint_every=20000 if mdir else None)
     if mdir is None:
         raise V.ConfigError("prepare_material: a material config needs an output folder")
-    scene, system, mcfg, _ = load_material(os.path.join(mdir, "material.h5"), mcfg)
+    mat = os.path.join(mdir, "material.h5")
+    if os.path.exists(mat) and not remake:
+        forced = fp.require_same(fp.read(load_attrs(mat, "system", kind="material")),
+                                 material_fingerprint(mcfg), f"the material {mat}", force)
+        if progress:
+            print(f"[{cfg.name}] using the material in {mdir}", flush=True)
+        try:
+            with open(os.path.join(mdir, "summary.json")) as fh:
+                msum = json.load(fh)
+        except (OSError, ValueError):
+            msum = dict(material=mat, report=json.loads(load_attrs(mat, "system")["summary"]))
+        msum["forced_mismatch"] = forced
+    else:
+        msum, _ = run_genesis(mcfg, mdir, progress=progress, resume=resume and not remake,
+                              checkpoint_every=20000, force=force)
+    scene, system, mcfg, _ = load_material(mat, mcfg)
     return scene, system, mcfg, msum
 
 
+def case_fingerprint(cfg: TriaxialConfig, members, material_summary) -> dict:
+    """What defines a test's results: its loading, members and the material's fingerprint."""
+    from jaxdem.io import fingerprint as fp
+    mat = (material_summary.get("fingerprint") or {}).get("config", {"file": cfg.material_path})
+    test = {k: v for k, v in dataclasses.asdict(cfg.test).items() if k != "n_lim"}  # as genesis
+    return fp.make(dict(test=test, name=cfg.name,
+                        members=[dataclasses.asdict(m) for m in members], material=mat))
+
+
+def expected_fingerprint(cfg: TriaxialConfig, members=None) -> dict:
+    """The fingerprint a finished run of `cfg` carries, computed without running it (a study
+    compares it with a case's saved summary)."""
+    from jaxdem.io import fingerprint as fp
+    from jaxdem.io.hdf5 import load_attrs
+    from jaxdem.procedures.genesis import load_material_config, material_fingerprint
+    members = [default_test_member(cfg.test)] if members is None else list(members)
+    path = cfg.material_path
+    mfp = (fp.read(load_attrs(path, "system", kind="material")) if is_material_file(path)
+           else material_fingerprint(load_material_config(path)))
+    return case_fingerprint(cfg, members, dict(fingerprint=mfp))
+
+
 def run_triaxial(cfg: TriaxialConfig, out_dir, progress=True, resume=False, members=None,
-                 checkpoint_every=20000, material_dir=None, remake_material=False):
-    """Genesis (or a saved material), then the test: results.h5, summary.json and figures
-    in out_dir. The genesis goes to material_dir (default out_dir/material), where a later
-    test of the same material finds it (remake_material: made again all the same).
-    Resumable: an interrupted run continues from out_dir/checkpoint.h5 (and the genesis
-    from its own checkpoint)."""
+                 checkpoint_every=20000, material_dir=None, remake_material=False, force=False):
+    """Genesis (or a saved material), then the test: figures, results.h5 and summary.json
+    in out_dir (summary.json last, atomically: its presence means the test finished). The
+    genesis goes to material_dir (default out_dir/material), where a later test of the same
+    material finds it (remake_material: made again all the same). Resumable: an
+    interrupted run continues from out_dir/checkpoint.h5 (and the genesis from its own
+    checkpoint), if both were made by the same config and code (force: anyway; the
+    differences are recorded in the summary as `forced_mismatch`)."""
+    from jaxdem.io import fingerprint as fp
+    from jaxdem.io.atomic import write_json
+    from jaxdem.io.hdf5 import load_attrs
     t0 = time.time()
     os.makedirs(out_dir, exist_ok=True)
     mdir = material_dir or os.path.join(out_dir, "material")
-    scene, system, mcfg, msum = prepare_material(cfg, mdir, progress, resume, remake_material)
+    QS.check_triaxial_config(cfg, members)       # refuse a non-quasi-static test before genesis
+    scene, system, mcfg, msum = prepare_material(cfg, mdir, progress, resume, remake_material,
+                                                 force)
     t_material = time.time() - t0
     members = [default_test_member(cfg.test)] if members is None else list(members)
+    qs_warnings = QS.check_triaxial(cfg.test, members, QS.grain_properties(system), progress and cfg.name)
     wet = any(m.suction > 0 for m in members)
     scene = scene_for_test(scene, wet)
     systems = jax.tree_util.tree_map(lambda a: jnp.stack([a] * len(members)), system)
@@ -585,8 +712,16 @@ def run_triaxial(cfg: TriaxialConfig, out_dir, progress=True, resume=False, memb
     regions = material_regions(mcfg, system.walls)    # the spheres the material was measured with
     tri = Triaxial(cfg.test, scene, systems, members, progress=progress, checkpoint=ckpt,
                    checkpoint_every=checkpoint_every, name=cfg.name, regions=regions)
+    tri.fingerprint = case_fingerprint(cfg, members, msum)
+    forced = list(msum.get("forced_mismatch") or [])
     if resume and os.path.exists(ckpt):
+        forced += fp.require_same(fp.read(load_attrs(ckpt, "system", kind="triaxial-checkpoint")),
+                                  tri.fingerprint, f"the checkpoint {ckpt}", force,
+                                  "start over (drop --resume, or --fresh for a study) or pass "
+                                  "--force to continue it anyway")
         tri.restore(ckpt)
+        if progress:
+            print(f"[{cfg.name}] resuming {ckpt} at step {tri.resumed_from}", flush=True)
     tri.run(fail_path=os.path.join(out_dir, "failed_state.h5"))
     rec, trace = tri.records(), tri.trace()
     results = [analyse(trace, rec, k) for k in range(len(members))]
@@ -598,12 +733,13 @@ def run_triaxial(cfg: TriaxialConfig, out_dir, progress=True, resume=False, memb
                    run_time_s=time.time() - t0, material_time_s=t_material,
                    genesis_run_time_s=msum.get("run_time_s"),
                    unconverged_phases=tri._unconverged,
-                   test_time_s=time.time() - t0 - t_material, rebuilds=tri.sim.rebuilds,
-                   precision=mcfg.precision)
-    save_results(os.path.join(out_dir, "results.h5"), tri, summary)
+                   test_time_s=time.time() - t0 - t_material, earlier_test_time_s=tri.earlier_s,
+                   resumed_from_step=tri.resumed_from, **tri.counters(),
+                   precision=mcfg.precision, fingerprint=tri.fingerprint, forced_mismatch=forced)
+    summary["warnings"] = qs_warnings            # quasi-static checks (jaxdem.procedures.quasistatic)
     summary["figures"] = write_figures(trace, results, cfg.name, out_dir)
-    with open(os.path.join(out_dir, "summary.json"), "w") as fh:
-        json.dump(summary, fh, indent=2)
+    save_results(os.path.join(out_dir, "results.h5"), tri, summary)
+    write_json(os.path.join(out_dir, "summary.json"), summary)
     if os.path.exists(ckpt):
         os.remove(ckpt)
     return summary, tri
@@ -612,20 +748,25 @@ def run_triaxial(cfg: TriaxialConfig, out_dir, progress=True, resume=False, memb
 def save_results(path, tri: Triaxial, summary):
     """The per-step trace and the records (tension positive, (rows, members, ...)), the
     final state and the summary."""
+    from jaxdem.io.atomic import atomic_path
     from jaxdem.io.hdf5 import save_records, save_tree
-    save_tree(path, tri.sim.systems, "system", mode="w",
-              attrs=dict(kind="triaxial-results", summary=summary, scene=repr(tri.scene),
-                         conventions="tension positive; SI"))
-    save_records(path, tri.records())
-    save_records(path, tri.trace(), group="trace")
+    with atomic_path(path) as tmp:
+        save_tree(tmp, tri.sim.systems, "system", mode="w",
+                  attrs=dict(kind="triaxial-results", summary=summary, scene=repr(tri.scene),
+                             conventions="tension positive; SI"))
+        save_records(tmp, tri.records())
+        save_records(tmp, tri.trace(), group="trace")
 
 
 def write_figures(trace, results, name, out_dir):
     """Deviator stress and volumetric strain vs axial strain (memo Figs. 41-42) and the
-    unload branch with the resilient-modulus secant and slope (memo Fig. 43)."""
+    unload branch with the resilient-modulus secant and slope (memo Fig. 43). A quantity
+    `analyse` reports unavailable (None) is left out of the plot and named in its legend."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    from jaxdem.io.atomic import save_figure
     stage = np.asarray(trace["stage"])[:, 0]
     s = stage >= 0
     ea = -np.asarray(trace["eps_a"])[s, 0] * 100
@@ -639,16 +780,19 @@ def write_figures(trace, results, name, out_dir):
     axes[0].set_ylabel("deviator stress (MPa)")
     axes[0].set_title(f"{name}: deviator stress (cf. memo Fig. 41)")
     axes[1].plot(ea, ev, "k-")
-    if r["dilation_reached"]:
+    if r.get("dilation_onset_strain") is not None:
         axes[1].axvline(r["dilation_onset_strain"] * 100, color="tab:red", ls="--", lw=0.8,
                         label=f"dilation onset {r['dilation_onset_strain'] * 100:.3f} %")
-        axes[1].legend(fontsize=8)
+    else:
+        axes[1].plot([], [], " ", label="dilation onset: "
+                     + ("not reached" if r.get("dilation_reached") is False else "n/a"))
+    axes[1].legend(fontsize=8)
     axes[1].set_xlabel("axial strain (%)")
     axes[1].set_ylabel("volumetric strain (%), contraction +")
     axes[1].set_title("volumetric strain (cf. memo Fig. 42)")
     fig.tight_layout()
     p = os.path.join(out_dir, "stress_strain.png")
-    fig.savefig(p, dpi=120)
+    save_figure(fig, p, dpi=120)
     plt.close(fig)
     paths.append(p)
 
@@ -660,15 +804,18 @@ def write_figures(trace, results, name, out_dir):
     x = np.array([mr["end_strain"], mr["peak_strain"]]) * 100
     ax.plot(x, [mr["end_stress"] / 1e6, mr["peak_stress"] / 1e6], "tab:red",
             label=f"secant MR = {mr['secant'] / 1e6:.0f} MPa")
-    ax.plot(x, (mr["peak_stress"] + (x / 100 - mr["peak_strain"]) * mr["slope"]) / 1e6, "tab:blue",
-            ls="--", label=f"slope fit MR = {mr['slope'] / 1e6:.0f} MPa")
+    if mr.get("slope") is not None:
+        ax.plot(x, (mr["peak_stress"] + (x / 100 - mr["peak_strain"]) * mr["slope"]) / 1e6,
+                "tab:blue", ls="--", label=f"slope fit MR = {mr['slope'] / 1e6:.0f} MPa")
+    else:
+        ax.plot([], [], " ", label="slope fit MR: n/a")
     ax.set_xlabel("axial strain (%)")
     ax.set_ylabel("deviator stress (MPa)")
     ax.set_title(f"{name}: resilient modulus (cf. memo Fig. 43)")
     ax.legend(fontsize=8)
     fig.tight_layout()
     p = os.path.join(out_dir, "resilient_modulus.png")
-    fig.savefig(p, dpi=120)
+    save_figure(fig, p, dpi=120)
     plt.close(fig)
     paths.append(p)
     return paths
