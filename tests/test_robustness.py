@@ -349,3 +349,16 @@ def test_a_study_runs_each_case_at_its_own_precision(tmp_path, monkeypatch):
                 progress=False)
     assert seen == [("float32", False), ("float64", True)]
     assert bool(jax.config.jax_enable_x64) == before
+
+
+def test_a_full_disk_exits_5_saying_the_files_there_are_whole(tmp_path, monkeypatch, capsys):
+    """An output that cannot be written (ENOSPC from a write; the writes themselves are
+    tested above) ends the command with exit 5 and says that what is on disk is whole."""
+    def full_disk(*a, **k):
+        raise OSError(errno.ENOSPC, "No space left on device")
+    monkeypatch.setattr(G, "run_genesis", full_disk)
+    cfg = tmp_path / "small.toml"
+    cfg.write_text(SMALL_TOML)
+    assert main(["genesis", str(cfg), "--out", str(tmp_path / "out")]) == 5
+    err = capsys.readouterr().err
+    assert "No space left on device" in err and "whole" in err
