@@ -3,11 +3,13 @@ from jaxdem.grid.config import (BEAM_BIAXIAL, BEAM_TRIAXIAL, KIND_NAMES, PB_BIAX
                                 load_grid_config)
 from jaxdem.grid.geometry import (BOND_BEAM, BOND_JOIN, BOND_JOIN_JOIN, BOND_KIND_NAMES,
                                   BOND_NODE_C1, BOND_RIB, CORE, JOIN, MID, NODE, ROLE_NAMES, STRING,
-                                  TIP, GridSet, beam_string, eq6, eq6_coeffs, generate_grid_set,
-                                  join_geometry, pb_half_rib, solve_alpha)
+                                  TIP, GridSet, beam_section, beam_string, eq6, eq6_coeffs,
+                                  generate_grid_set, join_geometry, pb_bond_radius, pb_half_rib,
+                                  solve_alpha)
 
 __all__ = ["GridSetConfig", "load_grid_config", "GridSet", "generate_grid_set", "solve_alpha",
            "pb_half_rib", "join_geometry", "eq6", "eq6_coeffs", "beam_string",
+           "pb_bond_radius", "beam_section",
            "PB_BIAXIAL", "BEAM_BIAXIAL", "BEAM_TRIAXIAL", "KIND_NAMES",
            "NODE", "CORE", "MID", "TIP", "JOIN", "STRING", "ROLE_NAMES",
            "BOND_RIB", "BOND_NODE_C1", "BOND_JOIN", "BOND_JOIN_JOIN", "BOND_BEAM", "BOND_KIND_NAMES"]

@@ -94,22 +94,39 @@ def join_geometry(D_n) -> dict:
     return dict(D_j=D_j, phi=phi, beta=math.pi / 4 - phi, radius=0.5 * (D_n + D_j))
 
 
-def eq6_coeffs(v_node, v_mid, D_n, l_r):
-    """(a, b) of Eq. (6): v(s) = a e^{b s}, b = ln(v_n/v_m) 2/(D_n − l_r), a = v_n e^{−b D_n/2}."""
-    b = math.log(v_node / v_mid) * 2.0 / (D_n - l_r)
-    return v_node * math.exp(-b * D_n / 2.0), b
+def eq6_coeffs(v_node, v_mid, D_n, l_r, xp=math):
+    """(a, b) of Eq. (6): v(s) = a e^{b s}, b = ln(v_n/v_m) 2/(D_n − l_r), a = v_n e^{−b D_n/2}.
+
+    xp: the module for log/exp (math; jax.numpy for traced v_node, v_mid: statics.py)."""
+    b = xp.log(v_node / v_mid) * 2.0 / (D_n - l_r)
+    return v_node * xp.exp(-b * D_n / 2.0), b
 
 
-def eq6(s, v_node, v_mid, D_n, l_r):
+def eq6(s, v_node, v_mid, D_n, l_r, xp=np):
     """Eq. (6) profile (PB radius R̄, or beam b, h) at distance s from a node centre [§3.6, §4].
 
     Mirrored about mid rib (s → l_r − s beyond l_r/2) and clamped to the node value for
-    s < D_n/2.
+    s < D_n/2. xp=jax.numpy: v_node, v_mid may be traced (differentiable section sizes).
     """
-    a, b = eq6_coeffs(v_node, v_mid, D_n, l_r)
+    a, b = eq6_coeffs(v_node, v_mid, D_n, l_r, math if xp is np else xp)
     s = np.asarray(s, float)
     s = np.clip(np.minimum(s, l_r - s), 0.5 * D_n, 0.5 * l_r)
-    return a * np.exp(b * s)
+    return a * xp.exp(b * s)
+
+
+def pb_bond_radius(bond_s, D_n, l_r, rad_node, rad_mid, rmul_join, xp=np):
+    """Parallel-bond radius of each bond (B,): Eq. (6) at bond_s between R̄_n and R̄_m on the
+    ribs, λ̄_j D_j/2 (D_j = D_n/2) on the join bonds (bond_s NaN). The generator's
+    GridSet.pb_radius; with xp=jax.numpy a traced function of (R̄_n, R̄_m, λ̄_j)."""
+    s = np.asarray(bond_s, float)
+    return xp.where(np.isnan(s), rmul_join * 0.25 * D_n,
+                    eq6(np.nan_to_num(s), rad_node, rad_mid, D_n, l_r, xp))
+
+
+def beam_section(bond_s, D_n, l_r, b_n, b_m, h_n, h_m, xp=np):
+    """(b, h) of each beam (B,): Eq. (6) at bond_s between the node and mid-rib values.
+    The generator's GridSet.beam_b, beam_h; with xp=jax.numpy traced in (b_n, b_m, h_n, h_m)."""
+    return eq6(bond_s, b_n, b_m, D_n, l_r, xp), eq6(bond_s, h_n, h_m, D_n, l_r, xp)
 
 
 def beam_string(D_n, l_r, D_m):
@@ -409,13 +426,11 @@ def generate_grid_set(cfg: GridSetConfig) -> GridSet:
 
     nan = np.full(len(kind), np.nan)
     if cfg.kind == PB_BIAXIAL:
-        pbr = np.where(np.isnan(s), cfg.pb_rmul_join * 0.25 * cfg.D_n,   # λ̄_j D_j/2, D_j = D_n/2
-                       eq6(np.nan_to_num(s), cfg.pb_rad_node, cfg.pb_rad_mid, cfg.D_n, cfg.l_r))
+        pbr = pb_bond_radius(s, cfg.D_n, cfg.l_r, cfg.pb_rad_node, cfg.pb_rad_mid, cfg.pb_rmul_join)
         bb, bh = nan, nan.copy()
     else:
         pbr = nan
-        bb = eq6(s, cfg.b_n, cfg.b_m, cfg.D_n, cfg.l_r)
-        bh = eq6(s, cfg.h_n, cfg.h_m, cfg.D_n, cfg.l_r)
+        bb, bh = beam_section(s, cfg.D_n, cfg.l_r, cfg.b_n, cfg.b_m, cfg.h_n, cfg.h_m)
 
     arrays = dict(position=pos, radius=radius, role=np.tile(np.asarray(b.role, int), cfg.n_g),
                   grid=np.repeat(k, m), node_of=node_of, bonds=bonds, bond_kind=kind, bond_s=s,

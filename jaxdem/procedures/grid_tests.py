@@ -30,8 +30,8 @@ from jaxdem import validation as V
 from jaxdem.bodies import GRID, make_spheres
 from jaxdem.contacts.bonds import BeamParams, ParallelBondParams
 from jaxdem.dynamics.step import average_ratio
-from jaxdem.grid import (CORE, JOIN, MID, NODE, PB_BIAXIAL, STRING, TIP, GridSet,
-                         generate_grid_set, load_grid_config)
+from jaxdem.grid import (CORE, JOIN, MID, NODE, PB_BIAXIAL, STRING, TIP, GridSet, beam_section,
+                         generate_grid_set, load_grid_config, pb_bond_radius)
 from jaxdem.scene import BondInteraction, Scene, TimestepPolicy, make_system
 from jaxdem.simulate import ConvergenceError, Simulation
 
@@ -119,18 +119,49 @@ def load_test_setup(path, test):
 
 # -- scene --------------------------------------------------------------------------------
 
-def bond_params(grid: GridSet, length_mode="centre", dtype=jnp.float64):
-    """Traced bond parameters of a grid (ParallelBondParams or BeamParams)."""
+# the calibration parameters of each bond law, by name (GridSetConfig fields)
+PARAM_NAMES = {"pbond": ("emod", "krat", "pb_rad_node", "pb_rad_mid", "pb_rmul_join"),
+               "beam": ("young", "poisson", "b_n", "b_m", "h_n", "h_m")}
+
+
+def grid_param_values(grid: GridSet, dtype=jnp.float64):
+    """The calibration parameters of a grid as a dict by name (PARAM_NAMES), from its config."""
+    law = "pbond" if grid.config.kind == PB_BIAXIAL else "beam"
+    return {k: jnp.asarray(getattr(grid.config, k), dtype) for k in PARAM_NAMES[law]}
+
+
+def bond_params(grid: GridSet, length_mode="centre", dtype=jnp.float64, values=None):
+    """Traced bond parameters of a grid (ParallelBondParams or BeamParams).
+
+    values: None, the generator's per-bond arrays (GridSet.pb_radius, beam_b, beam_h); or a
+    dict of the calibration parameters by name (PARAM_NAMES; traced, e.g. under jax.grad):
+    E*, kappa* (or E, nu) go in directly and the per-bond radii (sections) are the same Eq. (6)
+    profile as the generator's, in jax.numpy, of R_n, R_m, lambda_j (b_n, b_m, h_n, h_m)."""
     cfg = grid.config
     a = lambda v: jnp.asarray(v, dtype)
+    if values is not None:
+        law = "pbond" if cfg.kind == PB_BIAXIAL else "beam"
+        if set(values) != set(PARAM_NAMES[law]):
+            raise V.ConfigError(f"bond_params: values must name exactly {PARAM_NAMES[law]}; got "
+                                f"{sorted(values)}")
+        values = {k: a(v) for k, v in values.items()}
     if cfg.kind == PB_BIAXIAL:
-        return "pbond", ParallelBondParams(a(cfg.emod), a(cfg.krat), a(grid.pb_radius))
+        if values is None:
+            return "pbond", ParallelBondParams(a(cfg.emod), a(cfg.krat), a(grid.pb_radius))
+        radius = pb_bond_radius(grid.bond_s, cfg.D_n, cfg.l_r, values["pb_rad_node"],
+                                values["pb_rad_mid"], values["pb_rmul_join"], xp=jnp)
+        return "pbond", ParallelBondParams(values["emod"], values["krat"], a(radius))
     i, j = grid.bonds[:, 0], grid.bonds[:, 1]
     if length_mode == "centre":
         length = np.linalg.norm(grid.position[j] - grid.position[i], axis=1)
     else:
         length = grid.radius[i] + grid.radius[j]
-    return "beam", BeamParams(a(cfg.young), a(cfg.poisson), a(grid.beam_b), a(grid.beam_h), a(length))
+    if values is None:
+        return "beam", BeamParams(a(cfg.young), a(cfg.poisson), a(grid.beam_b), a(grid.beam_h),
+                                  a(length))
+    b, h = beam_section(grid.bond_s, cfg.D_n, cfg.l_r, values["b_n"], values["b_m"],
+                        values["h_n"], values["h_m"], xp=jnp)
+    return "beam", BeamParams(values["young"], values["poisson"], b, h, a(length))
 
 
 def grid_system(grid: GridSet, fixed, prescribed, applied_force=None, length_mode="centre",
@@ -240,22 +271,28 @@ def _linear_stiffness(strain, force, gauge, lo=0.002, hi=0.01):
     return float(k)
 
 
-def srt(grid: GridSet, tcfg: GridTestConfig, dtype=jnp.float64):
+def srt_setup(grid: GridSet):
+    """SRT clamps and gauge: (fixed mask (M,), moving mask (M,), gauge length 2 l_r)."""
     cfg = grid.config
     if cfg.n_x != 3 or cfg.n_y != 1 or cfg.n_g != 1:
         raise V.ConfigError("SRT needs a single {3,1} grid (n_x = 3, n_y = 1, n_g = 1); got "
                             f"{{{cfg.n_x},{cfg.n_y}}} x {cfg.n_g}")
     a, mid, b = grid.node_index(0, 0), grid.node_index(1, 0), grid.node_index(2, 0)
     gauge = float(np.linalg.norm(grid.position[b] - grid.position[a]))
-    strain, force, sim = _tension_run(grid, tcfg, junction_clamp(grid, a, (mid,)),
-                                      junction_clamp(grid, b, (mid,)), gauge, dtype)
+    return junction_clamp(grid, a, (mid,)), junction_clamp(grid, b, (mid,)), gauge
+
+
+def srt(grid: GridSet, tcfg: GridTestConfig, dtype=jnp.float64):
+    fixed_mask, moving_mask, gauge = srt_setup(grid)
+    strain, force, sim = _tension_run(grid, tcfg, fixed_mask, moving_mask, gauge, dtype)
     out = dict(test="srt", gauge_length_m=gauge, force_at_1pct_N=_at_one_percent(strain, force),
                stiffness_N_per_m=_linear_stiffness(strain, force, gauge),
                strain=strain.tolist(), force_N=force.tolist())
     return out, sim
 
 
-def mat(grid: GridSet, tcfg: GridTestConfig, dtype=jnp.float64):
+def mat_setup(grid: GridSet):
+    """MAT clamps and sizes: (left mask, right mask, clamp distance L, effective width W)."""
     cfg = grid.config
     left, right = edge_clamp(grid, "left"), edge_clamp(grid, "right")
     nodes = _nodes(grid)
@@ -264,6 +301,12 @@ def mat(grid: GridSet, tcfg: GridTestConfig, dtype=jnp.float64):
     rows = np.unique(np.round(ys, 9))
     pitch = float(np.min(np.diff(rows))) if len(rows) > 1 else cfg.l_r
     width = float(ys.max() - ys.min()) + pitch        # + half an aperture on each side
+    return left, right, length, width
+
+
+def mat(grid: GridSet, tcfg: GridTestConfig, dtype=jnp.float64):
+    cfg = grid.config
+    left, right, length, width = mat_setup(grid)
     strain, force, sim = _tension_run(grid, tcfg, left, right, length, dtype)
     k = _linear_stiffness(strain, force, length)
     out = dict(test="mat", clamp_distance_m=length, effective_width_m=width,
@@ -273,9 +316,10 @@ def mat(grid: GridSet, tcfg: GridTestConfig, dtype=jnp.float64):
     return out, sim
 
 
-def asm(grid: GridSet, tcfg: GridTestConfig, dtype=jnp.float64, force=None):
-    cfg = grid.config
-    f_mag = tcfg.asm_force if force is None else force
+def asm_setup(grid: GridSet, radius, f_mag):
+    """ASM clamp and loading: dict(clamp (M,) mask, loaded (K,) ball ids, arms (K,) their
+    distance to the central node, applied (M,3) forces, right: the loaded ball on the +x rib,
+    r: its arm, moment M = f_mag sum(arms))."""
     x = grid.position
     nodes = _nodes(grid)
     centre_xy = 0.5 * (x[nodes, :2].min(0) + x[nodes, :2].max(0))
@@ -290,13 +334,23 @@ def asm(grid: GridSet, tcfg: GridTestConfig, dtype=jnp.float64, force=None):
     loaded, arms = [], []
     for ang in np.unique(angles[rib]):
         cand = np.nonzero(rib & (angles == ang))[0]
-        k = cand[np.argmin(np.abs(dist[cand] - tcfg.asm_radius))]
+        k = cand[np.argmin(np.abs(dist[cand] - radius))]
         loaded.append(k)
         arms.append(dist[k])
     loaded = np.array(loaded)
     applied = np.zeros((len(x), 3))
     tangent = np.stack([-rel[loaded, 1], rel[loaded, 0]], 1) / dist[loaded, None]
     applied[loaded, :2] = f_mag * tangent
+    right = loaded[np.argmax(rel[loaded, 0])]
+    return dict(clamp=clamp, loaded=loaded, arms=np.array(arms), applied=applied,
+                right=int(right), r=float(dist[right]), moment=float(f_mag * np.sum(arms)))
+
+
+def asm(grid: GridSet, tcfg: GridTestConfig, dtype=jnp.float64, force=None):
+    f_mag = tcfg.asm_force if force is None else force
+    x = grid.position
+    a = asm_setup(grid, tcfg.asm_radius, f_mag)
+    clamp, loaded, applied = a["clamp"], a["loaded"], a["applied"]
     fixed = np.zeros((len(x), 6), bool)
     fixed[clamp] = True
     scene, system = grid_system(grid, fixed, np.zeros((len(x), 6)), applied,
@@ -307,11 +361,9 @@ def asm(grid: GridSet, tcfg: GridTestConfig, dtype=jnp.float64, force=None):
                               every=4000, name=f"static equilibrium (average ratio < {tcfg.equilibrium})")
     except ConvergenceError as exc:
         raise GridTestError(str(exc), sim) from None
-    right = loaded[np.argmax(rel[loaded, 0])]
-    r = float(dist[right])
+    right, r, moment = a["right"], a["r"], a["moment"]
     dy = float(np.asarray(sim.system.bodies.position)[right, 1] - x[right, 1])
     theta = float(np.degrees(np.arctan(dy / r)))
-    moment = float(f_mag * np.sum(arms))
     out = dict(test="asm", force_N=f_mag, n_ribs=int(len(loaded)), radius_m=r,
                moment_Nm=moment, rotation_deg=theta, stiffness_Nm_per_deg=moment / theta,
                steps=int(steps), equilibrium_ratio=float(average_ratio(sim.system)))

@@ -1,0 +1,146 @@
+"""The grid calibration tests (SRT, MAT, ASM) as linear static problems (jaxdem/statics.py).
+
+The dynamic tests (procedures/grid_tests.py) are quasi-static: each value they read is a
+function of a static equilibrium. Here the same clamps, gauge lengths and loaded balls
+(grid_tests.srt_setup, mat_setup, asm_setup) define a linear static problem about the
+undeformed grid, and each output is a pure function of the calibration parameters, given
+as a dict by name (grid_tests.PARAM_NAMES; PB: emod, krat, pb_rad_node, pb_rad_mid,
+pb_rmul_join; beams: young, poisson, b_n, b_m, h_n, h_m), so jax.grad gives its implicit
+derivative. The per-bond radii (sections) are traced functions of the generator's
+multipliers (grid_tests.bond_params with values=...): the gradient is with respect to the
+named parameters, chained through Eq. (6) by jax.
+
+* SRT: the moving junction displaced by 1 % of the gauge along +x: force_at_1pct_N is the
+  x reaction on it, stiffness_N_per_m = F / delta.
+* MAT: the right edge displaced by 1 % of the clamp distance: stiffness_N_per_m = F / delta,
+  effective_modulus_Pa = k L / (D_n W), force_at_1pct_N.
+* ASM: asm_force per rib on the loaded balls, boundary clamped: rotation_deg =
+  atan(dy / r) of the ball on the +x rib, stiffness_Nm_per_deg = M / theta. The linear
+  problem has k_t independent of the force; the dynamic test's stress stiffening at 20, 40 N
+  needs the non-linear solve (not here).
+"""
+from __future__ import annotations
+
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxdem import statics as S
+from jaxdem import validation as V
+from jaxdem.grid import generate_grid_set
+from jaxdem.procedures import grid_tests as GT
+
+OUTPUTS = {"srt": ("force_at_1pct_N", "stiffness_N_per_m"),
+           "mat": ("force_at_1pct_N", "stiffness_N_per_m", "effective_modulus_Pa"),
+           "asm": ("rotation_deg", "stiffness_Nm_per_deg")}
+
+
+class StaticGridTest:
+    """One calibration test of one grid as a linear static problem (host-side set-up).
+
+    `self(values)` -> dict of the test's outputs (jax scalars) plus `residual` and
+    `converged` of the CG solve; pure in `values` (jit, grad). `values0`: the config's
+    parameters. tol: CG relative tolerance (statics.DEFAULT_TOL)."""
+
+    def __init__(self, grid, test, tcfg=None, tol=S.DEFAULT_TOL, maxiter=None, dtype=jnp.float64):
+        V.check_choice("test", test, GT.TESTS)
+        tcfg = GT.GridTestConfig() if tcfg is None else tcfg
+        self.grid, self.test, self.tcfg, self.tol, self.maxiter = grid, test, tcfg, tol, maxiter
+        self.dtype = dtype
+        n = grid.n_balls
+        fixed = np.zeros((n, 6), bool)
+        prescribed = np.zeros((n, 6))
+        applied = None
+        if test in ("srt", "mat"):
+            if test == "srt":
+                held, moving, gauge = GT.srt_setup(grid)
+                self.info = dict(gauge_length_m=gauge)
+            else:
+                held, moving, gauge, width = GT.mat_setup(grid)
+                self.info = dict(clamp_distance_m=gauge, effective_width_m=width)
+            fixed[held | moving] = True
+            self.delta = 0.01 * gauge                    # the extension at 1 %
+            prescribed[moving, 0] = self.delta
+            self.moving = np.flatnonzero(moving)
+            self.gauge = gauge
+        else:
+            a = GT.asm_setup(grid, tcfg.asm_radius, tcfg.asm_force)
+            fixed[a["clamp"]] = True
+            applied = a["applied"]
+            self.asm = a
+            self.info = dict(force_N=tcfg.asm_force, n_ribs=int(len(a["loaded"])),
+                             radius_m=a["r"], moment_Nm=a["moment"])
+        # velocity 0: the static problem takes the prescribed displacement separately
+        self.scene, self.system = GT.grid_system(grid, fixed, np.zeros((n, 6)), applied,
+                                                 length_mode=tcfg.beam_length, dtype=dtype)
+        S.check_scene(self.scene, self.system)
+        self.free = S.free_dofs(self.system)
+        self.prescribed = jnp.asarray(prescribed, dtype)
+        self.law = self.scene.bonds[0].law
+        self.values0 = GT.grid_param_values(grid, dtype)
+
+    def system_for(self, values):
+        _, p = GT.bond_params(self.grid, self.tcfg.beam_length, self.dtype, values)
+        return self.system.replace(bond_params=(p,))
+
+    def solve(self, values):
+        return S.solve_linear_static(self.scene, self.system_for(values), self.free,
+                                     self.prescribed, None, self.tol, self.maxiter)
+
+    def outputs(self, sol):
+        if self.test in ("srt", "mat"):
+            f = -jnp.sum(sol.force[self.moving, 0])
+            out = dict(force_at_1pct_N=f, stiffness_N_per_m=f / self.delta)
+            if self.test == "mat":
+                out["effective_modulus_Pa"] = (out["stiffness_N_per_m"] * self.gauge
+                                               / (self.grid.config.D_n * self.info["effective_width_m"]))
+        else:
+            dy = sol.q[self.asm["right"], 1]
+            theta = jnp.degrees(jnp.arctan(dy / self.asm["r"]))
+            out = dict(rotation_deg=theta, stiffness_Nm_per_deg=self.asm["moment"] / theta)
+        return dict(out, residual=sol.residual, converged=sol.converged)
+
+    def __call__(self, values):
+        return self.outputs(self.solve(values))
+
+    def iterations(self, values=None):
+        """CG iterations of this solve (statics.cg_iterations)."""
+        values = self.values0 if values is None else values
+        k, r = jax.jit(lambda v: S.cg_iterations(self.scene, self.system_for(v), self.free,
+                                                 self.prescribed, None, self.tol,
+                                                 self.maxiter))(values)
+        return int(k), float(r)
+
+    def value_and_grad(self, output):
+        """jit-ed values -> (output, d output / d values (dict by name))."""
+        return jax.jit(jax.value_and_grad(lambda v: self(v)[output]))
+
+
+def static_grid_test(path, test, **overrides):
+    """The static counterpart of grid_tests.run_grid_test: the test's outputs (floats) at the
+    config's parameters, the CG residual and the solve time (compilation excluded: the
+    second call's time, `solve_time_s`, and the first's, `first_call_s`). Raises
+    statics.StaticConvergenceError when the solve misses its tolerance."""
+    import dataclasses
+    grid_cfg, tcfg = GT.load_test_setup(path, test)
+    if overrides:
+        tcfg = dataclasses.replace(tcfg, **overrides)
+    if not jax.config.jax_enable_x64:
+        jax.config.update("jax_enable_x64", True)
+    st = StaticGridTest(generate_grid_set(grid_cfg), test, tcfg)
+    fn = jax.jit(st)
+    t0 = time.perf_counter()
+    out = jax.block_until_ready(fn(st.values0))
+    t1 = time.perf_counter()
+    out = jax.block_until_ready(fn(st.values0))
+    t2 = time.perf_counter()
+    if not bool(out["converged"]):
+        raise S.StaticConvergenceError(f"{test}: static CG residual {float(out['residual']):.3g} "
+                                       f"above {S.CHECK_FACTOR:g} x tol {st.tol:g}")
+    res = {k: float(v) for k, v in out.items() if k != "converged"}
+    res.update(st.info, test=test, config=str(path), n_balls=st.grid.n_balls,
+               n_bonds=st.grid.n_bonds, n_free=int(len(st.free)), tol=st.tol,
+               first_call_s=t1 - t0, solve_time_s=t2 - t1)
+    return res
