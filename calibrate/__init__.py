@@ -1,2 +1,4 @@
-"""Gradient-based calibration (optax) of grid and contact parameters. Arrives with the grid
-tests (issue 3); the differentiable rollout it builds on is `jaxdem.simulate.rollout`."""
+"""Gradient-based calibration of grid parameters against SRT / MAT / ASM targets, on the
+linear static path (jaxdem.statics, implicit gradients): `transforms` (bounded parameters),
+`core` (targets, loss, optimisers, identifiability), `run` (config and outputs), `cli`
+(`jaxdem calibrate`)."""

@@ -1,7 +1,8 @@
 """Command line: `jaxdem compress [CONFIG] [--out DIR]`, `jaxdem grid-test CONFIG --test srt|asm|mat --out DIR`,
 `jaxdem genesis CONFIG --out DIR [--resume] [--force] [--checkpoint-every N] [--n-lim N]`,
 `jaxdem triaxial CONFIG --out DIR [--material FILE] [--resume] [--force]`,
-`jaxdem study CONFIG --out DIR [--fresh] [--force]`.
+`jaxdem study CONFIG --out DIR [--fresh] [--force]`,
+`jaxdem calibrate CONFIG --out DIR [--verify]` (grid parameters against SRT / ASM / MAT targets).
 
 Exit codes: 0 done; 2 bad input (a config, an option or an input file; nothing was run, or
 a saved state does not match what is asked); 3 a phase did not converge (its state saved);
@@ -183,6 +184,8 @@ def parser():
     st.add_argument("--fresh", action="store_true", help="start over (default: resume)")
     st.add_argument("--force", action="store_true", help=force)
     st.set_defaults(fn=cmd_study)
+    from calibrate.cli import add_parser as add_calibrate
+    add_calibrate(sub)
     return p
 
 

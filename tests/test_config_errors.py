@@ -11,8 +11,6 @@ simulation runs.
 from __future__ import annotations
 
 import dataclasses
-import json
-import math
 import os
 import re
 import shutil
@@ -23,55 +21,16 @@ from typing import Tuple
 
 import pytest
 
+from jaxdem import config as C
 from jaxdem.validation import ConfigError
 
 ROOT = os.path.join(os.path.dirname(__file__), "..", "configs")
 NAN, INF = float("nan"), float("inf")
 
 
-# -- a small TOML writer (the rows edit parsed documents and write them back) ------------------
+# the rows edit parsed documents and write them back with the project's writer
+dumps = C.dumps_toml
 
-def _key(k):
-    return k if re.fullmatch(r"[A-Za-z0-9_-]+", k) else json.dumps(k)
-
-
-def _value(v):
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, float):
-        if math.isnan(v):
-            return "nan"
-        if math.isinf(v):
-            return "inf" if v > 0 else "-inf"
-        return repr(v)
-    if isinstance(v, str):
-        return json.dumps(v)
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_value(x) for x in v) + "]"
-    if isinstance(v, dict):
-        return "{" + ", ".join(f"{_key(k)} = {_value(x)}" for k, x in v.items()) + "}"
-    raise TypeError(v)
-
-
-def dumps(doc):
-    lines = []
-
-    def table(prefix, t):
-        simple = [(k, v) for k, v in t.items() if not isinstance(v, dict)]
-        subs = [(k, v) for k, v in t.items() if isinstance(v, dict)]
-        if prefix and (simple or not subs):
-            lines.append(f"[{prefix}]")
-        lines.extend(f"{_key(k)} = {_value(v)}" for k, v in simple)
-        for k, v in subs:
-            table(f"{prefix}.{_key(k)}" if prefix else _key(k), v)
-
-    table("", doc)
-    return "\n".join(lines) + "\n"
-
-
-# -- the config kinds -------------------------------------------------------------------------
 
 def _load_material(p):
     from jaxdem.procedures.genesis import load_material_config

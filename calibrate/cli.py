@@ -1,0 +1,45 @@
+"""The `calibrate` subcommand: `jaxdem calibrate CONFIG --out DIR [--verify]`.
+
+jaxdem/cli.py wires it with add_parser(sub) in parser(); cmd_calibrate returns the exit
+code (0 done) and raises jaxdem.validation.ConfigError for bad input (main maps it to 2).
+"""
+from __future__ import annotations
+
+import os
+import sys
+
+
+def add_parser(subparsers):
+    c = subparsers.add_parser("calibrate", help="fit grid parameters to test targets (static path)")
+    c.add_argument("config", help="calibration TOML, e.g. configs/calibrate/ss20_pb.toml")
+    c.add_argument("--out", default="runs/calibrate", help="output folder")
+    c.add_argument("--verify", action="store_true",
+                   help="rerun each target's test dynamically at the answer (20-180 s each)")
+    c.set_defaults(fn=cmd_calibrate)
+    return c
+
+
+def cmd_calibrate(args):
+    from calibrate.run import load_calibration_config, run_calibration
+    cfg = load_calibration_config(args.config)
+    say = lambda m: print(f"jaxdem: {m}", file=sys.stderr, flush=True)
+    s = run_calibration(cfg, args.out, verify=getattr(args, "verify", False), progress=say)
+    print()
+    for k, v in s["answer"].items():
+        print(f"  {k:28s} {v:.6g}   (start {s['start'][k]:.6g})")
+    for r in s["targets"]:
+        print(f"  {r['test'] + '.' + r['output']:28s} {r['value']:.6g}   target {r['target']:.6g}"
+              f"   residual {100 * r['rel_residual']:+.2e} %")
+    ident = s["identifiability"]
+    print(f"  {'loss':28s} {s['loss']:.3e}   ({s['iterations']} iterations, "
+          f"{s['value_and_grad_calls']} value-and-grad calls, {s['stop']})")
+    print(f"  {'singular values':28s} {', '.join(f'{x:.3g}' for x in ident['singular_values'])}"
+          f"   (condition {ident['condition_number']:.3g})")
+    if ident["undetermined_parameters"]:
+        print(f"  undetermined by the targets: {', '.join(ident['undetermined_parameters'])}")
+    if "baseline_nelder_mead" in s:
+        b = s["baseline_nelder_mead"]
+        print(f"  {'nelder-mead baseline':28s} loss {b['loss']:.3e}, {b['forward_calls']} forward calls")
+    print(f"  wall time {s['wall_s']:.1f} s; wrote {os.path.join(args.out, 'summary.json')}, "
+          f"{s['calibrated_grid_toml']}, {s['figure']}")
+    return 0
