@@ -1,6 +1,6 @@
 """Compression of a polydisperse Hertz packing between six moving walls (no servo).
 
-The issue-2 main job: a random cloud of grains (diameters U(d_lo, d_hi)) in a cube; the
+A first demonstration job: a random cloud of grains (diameters U(d_lo, d_hi)) in a cube; the
 walls move inward at a prescribed speed until the box porosity reaches the target, then
 stop while the packing relaxes under local damping. Reports wall pressure and porosity.
 """
