@@ -66,7 +66,7 @@ def main():
                      f"{change} | {fmt(r['resilient_modulus_slope_Pa'], 1e-6, 1)} | "
                      f"{fmt(r['resilient_modulus_measured_Pa'], 1e-6, 1)} | {r['deviator_at_peak_Pa'] / 1e6:.4f} | "
                      f"{r['max_servo_error_loading']:.4f} | {r['steps']} | {r['wall_s']:.0f} |")
-    lines += ["", "Goal (issue 5): MR changes by less than 2 % when the rate is halved."]
+    lines += ["", "Goal: MR changes by less than 2 % when the rate is halved."]
     write_report("triaxial_rate.md", lines)
 
 

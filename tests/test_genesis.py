@@ -1,4 +1,4 @@
-"""Material genesis (issue 4): servo walls, the packing phases, materials on disk, bad input.
+"""Material genesis: servo walls, the packing phases, materials on disk, bad input.
 
 The specimens here are small (about 50 grains of the AG grading in a 60 x 60 x 90 mm box)
 so that a whole genesis runs in seconds; the full AG / AG_SS20 materials are run by

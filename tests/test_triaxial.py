@@ -1,4 +1,4 @@
-"""Triaxial test (issue 5): strain-controlled platens, seating, load-unload stages, moisture,
+"""Triaxial test: strain-controlled platens, seating, load-unload stages, moisture,
 traced test inputs, resume, results on disk, bad input.
 
 The specimen is the small genesis material of test_genesis.py (about 50 grains of the AG

@@ -644,15 +644,16 @@ def prepare_material(cfg: TriaxialConfig, mdir=None, progress=True, resume=False
         raise V.ConfigError("prepare_material: a material config needs an output folder")
     mat = os.path.join(mdir, "material.h5")
     if os.path.exists(mat) and not remake:
-        forced = fp.require_same(fp.read(load_attrs(mat, "system", kind="material")),
-                                 material_fingerprint(mcfg), f"the material {mat}", force)
+        attrs = load_attrs(mat, "system", kind="material")
+        forced = fp.require_same(fp.read(attrs), material_fingerprint(mcfg),
+                                 f"the material {mat}", force)
         if progress:
             print(f"[{cfg.name}] using the material in {mdir}", flush=True)
         try:
             with open(os.path.join(mdir, "summary.json")) as fh:
                 msum = json.load(fh)
         except (OSError, ValueError):
-            msum = dict(material=mat, report=json.loads(load_attrs(mat, "system")["summary"]))
+            msum = dict(material=mat, report=json.loads(attrs["summary"]))
         msum["forced_mismatch"] = forced
     else:
         msum, _ = run_genesis(mcfg, mdir, progress=progress, resume=resume and not remake,
