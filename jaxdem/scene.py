@@ -92,6 +92,7 @@ class Scene:
     energy_floor: float = 1e-20
     bonds: Tuple[BondInteraction, ...] = ()
     servo: bool = False
+    viscous_damping: bool = False
 
     def __post_init__(self):
         lo, hi = np.asarray(self.domain_lo, float), np.asarray(self.domain_hi, float)
@@ -99,12 +100,20 @@ class Scene:
             raise V.ConfigError(f"scene.domain: need hi > lo on all 3 axes; got {lo}, {hi}")
         V.check_positive("scene.skin", self.skin)
         V.check_range("scene.energy_factor", self.energy_factor, lo=1.0)
+        if self.local_damping and self.viscous_damping:
+            raise V.ConfigError("scene: local_damping and viscous_damping are exclusive; "
+                                "choose one (bodies.damping is alpha for local, zeta for viscous)")
         names = [i.name for i in self.interactions]
         if len(set(names)) != len(names):
             raise V.ConfigError(f"scene.interactions: duplicate names {names}")
         pairs = [tuple(sorted(i.groups)) for i in self.interactions]
         if len(set(pairs)) != len(pairs):
             raise V.ConfigError(f"scene.interactions: two laws for the same group pair {pairs}")
+
+    @property
+    def damping_mode(self) -> str:
+        """none | local | viscous (dynamics.integrate.DAMPING_MODES)."""
+        return "local" if self.local_damping else "viscous" if self.viscous_damping else "none"
 
     @property
     def wet(self) -> bool:

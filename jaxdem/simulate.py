@@ -42,8 +42,8 @@ class InstabilityError(RuntimeError):
 def guard_ok(scene, system):
     """True while the next step keeps every body within skin/2 of where the lists were built
     and, where a near-wall list is kept, every wall within skin/2 of where it stood then."""
-    b, *_ = advance_motion(system.bodies, system.dt, scene.local_damping,
-                           velocity_kick(scene, system))
+    b, *_ = advance_motion(system.bodies, system.dt, scene.damping_mode,
+                           velocity_kick(scene, system), system.stiffness)
     disp2 = jnp.max(jnp.sum((b.position - system.x_ref) ** 2, -1))
     ok = disp2 <= (0.5 * scene.skin) ** 2
     if system.wall_near.shape[-1]:

@@ -91,12 +91,19 @@ def test_energy_error_shrinks_as_dt_squared():
     assert 3.2 < r1 < 4.8 and 3.2 < r2 < 4.8, errs
 
 
-def test_local_damping_amplitude_ratio():
+@pytest.mark.parametrize("mode", ["local", "viscous"])
+def test_damping_amplitude_ratio(mode):
     """A ball held against a fixed one by a constant force oscillates about equilibrium on
-    a linear contact; with local damping alpha the amplitude falls by sqrt((1-a)/(1+a)) per
-    half cycle (0.420 at alpha = 0.7). At 200 steps per period the discrete ratio is within
-    1 %. alpha = 0: no decay."""
-    for alpha, want in ((0.7, np.sqrt(0.3 / 1.7)), (0.0, 1.0)):
+    a linear contact (k_n, no shear). Per half cycle the amplitude falls by
+    sqrt((1-a)/(1+a)) with local damping alpha (0.420 at alpha = 0.7), by
+    exp(-pi z / sqrt(1 - z^2)) with viscous damping of ratio z (0.729 at z = 0.1; the
+    body's stiffness sum is k_n, so z is the mode's ratio). At 200 steps per period the
+    discrete ratio is within 1 % (the damping force uses the half-step velocity: an
+    O(dt) error, ~0.3 % here). alpha = z = 0: no decay."""
+    z = 0.1
+    cases = {"local": ((0.7, np.sqrt(0.3 / 1.7)), (0.0, 1.0)),
+             "viscous": ((z, np.exp(-np.pi * z / np.sqrt(1 - z * z))), (0.0, 1.0))}[mode]
+    for alpha, want in cases:
         r = 5e-3
         kn = np.pi * r**2 * 1e8 / (2 * r)
         m = 4 / 3 * np.pi * r**3 * 2650
@@ -110,7 +117,8 @@ def test_local_damping_amplitude_ratio():
         b = make_spheres(x, r, density=2650, damping=alpha, fixed=fixed,
                          applied_force=[[0, 0, 0], [-f0, 0, 0]])
         sc = Scene((PairInteraction("lin", "linear"),), (-0.05,) * 3, (0.05,) * 3, skin=1e-3,
-                   timestep=TimestepPolicy("fixed"), local_damping=alpha > 0)
+                   timestep=TimestepPolicy("fixed"), local_damping=mode == "local" and alpha > 0,
+                   viscous_damping=mode == "viscous")
         s = make_system(sc, b, params=(linear_params(1e8),), dt=period / 200)
         rec = Simulation(sc, s, record=lambda s: s.bodies.position[1, 0]).run(1000)
         u = rec[:, 0] - (2 * r - d0)

@@ -7,7 +7,7 @@ import jax.numpy as jnp
 
 from jaxdem.dynamics.control import apply_controls
 from jaxdem.dynamics.forces import evaluate_contacts
-from jaxdem.dynamics.integrate import advance_motion, kinetic_energy, local_damping
+from jaxdem.dynamics.integrate import advance_motion, damping_forces, kinetic_energy
 from jaxdem.dynamics.timestep import auto_timestep
 
 OK, NAN, ENERGY, LEFT_DOMAIN, CROSSED_WALL, TOO_FAST = range(6)
@@ -43,16 +43,15 @@ def _next_dt(scene, system, b, stiffness):
     return auto_timestep(scene.timestep, b, stiffness, _wall_speed(system.walls), scene.skin)
 
 
-def half_kick_back(scene, b, dt):
+def half_kick_back(scene, b, dt, stiffness=None):
     """Full-step velocities to the leapfrog's half step: v(-1/2) = v(0) - dt/2 a(0), and
     the same for omega, from the resultants b.force / b.moment at x(0) (contacts, walls,
     bonds, gravity, applied). With local damping a(0) includes the damping force at the
-    full-step velocity, -alpha |F| sign(v(0)) (none on a dof at rest). Fixed dofs are left
-    as they are (the step holds them at their prescribed velocity)."""
-    f, m = b.force, b.moment
-    if scene.local_damping:
-        f = f + local_damping(f, b.velocity, b.damping)
-        m = m + local_damping(m, b.omega, b.damping)
+    full-step velocity, -alpha |F| sign(v(0)) (none on a dof at rest); with viscous damping
+    -c v(0) (stiffness: the per-body sums at x(0)). Fixed dofs are left as they are (the
+    step holds them at their prescribed velocity)."""
+    fd, md = damping_forces(scene.damping_mode, b, stiffness)
+    f, m = b.force + fd, b.moment + md
     h = 0.5 * dt
     v = jnp.where(b.fixed[:, :3], b.velocity, b.velocity - f / b.mass[:, None] * h)
     w = jnp.where(b.fixed[:, 3:], b.omega, b.omega - m / b.inertia[:, None] * h)
@@ -79,7 +78,7 @@ def restart(scene, system, fresh):
     system = system.replace(bodies=b, strain=sums.strain, stiffness=sums.stiffness,
                             load=sums.load, bond_strain=sums.bond_strain, energy=e)
     dt = _next_dt(scene, system, b, sums.stiffness)
-    kicked = half_kick_back(scene, b, dt)
+    kicked = half_kick_back(scene, b, dt, sums.stiffness)
     due = system.full_step
     b = b.replace(velocity=jnp.where(due, kicked.velocity, b.velocity),
                   omega=jnp.where(due, kicked.omega, b.omega))
@@ -99,7 +98,7 @@ def make_step(scene):
         dt = system.dt
         kick = velocity_kick(scene, system)
         b, v_mid, w_mid, damp_work, constraint_power = advance_motion(
-            system.bodies, dt, scene.local_damping, kick)
+            system.bodies, dt, scene.damping_mode, kick, system.stiffness)
         ke = kinetic_energy(b, v_mid, w_mid)
         moved = system.replace(bodies=b, walls=move_walls(system.walls, dt))
         moved, sums, wall_power, crossed = evaluate_contacts(scene, moved, dt)
