@@ -8,15 +8,16 @@ translational *and* rotational component k:
 
 A free 1-dof oscillator loses amplitude by :math:`\sqrt{(1-\alpha)/(1+\alpha)}` per half cycle.
 Its sign(v) makes the damped trajectory non-differentiable in practice: tangents through
-many steps grow without bound (docs/differentiable.md). Viscous damping, the smooth option
+many steps grow without bound (docs/model.md §5.1a). Viscous damping, the smooth option
 for differentiating through a run (Scene.viscous_damping), uses the same per-body number as
 a critical-damping ratio zeta:
 
 .. math:: F^d = -2\zeta\sqrt{m\,k_t}\,v, \qquad M^d = -2\zeta\sqrt{I\,k_r}\,\omega
 
 with k_t, k_r the body's translational / rotational stiffness sums of the last force
-evaluation (System.stiffness), so each body's own mode is damped at the ratio zeta whatever
-the stiffness; a body with no contact is undamped.
+evaluation (System.stiffness; they count the contacts the timestep counts, touching or
+within its near gap), so each body's own mode is damped at the ratio zeta whatever the
+stiffness; a body with zero stiffness sums is undamped.
 Fixed dofs take their prescribed velocity. Orientation is integrated with the exact
 rotation of angle |w| dt (unit quaternion).
 """
