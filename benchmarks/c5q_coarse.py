@@ -81,7 +81,7 @@ def main():
                      f"{fmt(r['resilient_modulus_measured_Pa'], 1e-6, 0)} | {r['deviator_at_peak_Pa'] / 1e3:.1f} | "
                      f"{r['wet_bridges_start']} | {memo} | {n_memo} |")
     lines += ["", "Not the memo's material: a coarser specimen of the same grading shape. The grading, "
-              "vessel and friction of C5Q are not tabulated in the memo (physics.md §9.6: the "
+              "vessel and friction of C5Q are not tabulated in the memo (docs/model.md §9.6: the "
               "grading is the fistPkg Class5 proxy [PROP])."]
     with open(os.path.join(args.out, "summary.json"), "w") as fh:
         json.dump(dict(meta=meta, results=res), fh, indent=2)

@@ -3,8 +3,8 @@
     python benchmarks/genesis_grid_mass.py [--seeds 10000 1 2] [--scales 1 100] [--no-test]
 
 While the freed grid packs (the embed phase), its balls (1.7e-6 kg against ~4e-3 kg grains)
-set the timestep, about 15x below the grains' (physics.md §5.2). Scaling their masses
-[PROP, packing.grid_density_scale, physics.md §5.3] lets the step grow; finalize restores the
+set the timestep, about 15x below the grains' (docs/model.md §5.2). Scaling their masses
+[PROP, packing.grid_density_scale, docs/model.md §5.3] lets the step grow; finalize restores the
 real masses. A packing is chaotic, so one seed cannot say whether the scaling moved it:
 this packs AG_SS20 for every seed at every scale (one after the other; they share the
 compiled step), runs the dry triaxial test (configs/triaxial/ag_ss20_dry.toml) on each

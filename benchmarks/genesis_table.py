@@ -3,7 +3,7 @@
     python benchmarks/genesis_table.py [--only AG|AG_SS20|AG_SS20_real]
 
 Runs the genesis of configs/materials/ag.toml and ag_ss20.toml (whose freed grid packs with
-its ball masses x100 [PROP mass scaling, physics.md §5.3]), and of AG_SS20 with real grid
+its ball masses x100 [PROP mass scaling, docs/model.md §5.3]), and of AG_SS20 with real grid
 masses throughout, to show what the scaling changes on one seed (the seed scatter that
 judges it: benchmarks/genesis_grid_mass.py). Writes
 benchmarks/results/genesis.{json,md} and each run's folder under benchmarks/_work/genesis/
@@ -99,10 +99,10 @@ def write_table(results, meta):
     lines = ["# Material genesis against the memo (§3.1)", "",
              f"`python benchmarks/genesis_table.py`, float64. " + run_header(meta), "",
              "AG_SS20 packs its freed grid with ball masses x100 (config `packing."
-             "grid_density_scale`, [PROP] physics.md §5.3; finalize restores them); AG_SS20_real "
+             "grid_density_scale`, [PROP] docs/model.md §5.3; finalize restores them); AG_SS20_real "
              "keeps real masses throughout, to show what the scaling changes on this seed (over "
              "seeds: genesis_grid_mass.md). Porosity and mean stress are the averages of "
-             "the three measurement spheres (physics.md §6.3); contacts are active contacts at "
+             "the three measurement spheres (docs/model.md §6.3); contacts are active contacts at "
              "the end of genesis.", "",
              "| quantity | " + " | ".join(names) + " | memo AG | memo AG_SS20 | goal |",
              "|---|" + "---:|" * len(names) + "---:|---:|---|"]

@@ -92,7 +92,7 @@ def main():
         json.dump(results, fh, indent=2)
     lines = ["# Grid calibration tests against the memo", "",
              f"`python benchmarks/grid_table.py{' --quick' if args.quick else ''}`, float64, this 2-core CPU. "
-             "Beam length: 'centre' = centre distance, 'radii' = R1 + R2 [PROP, physics.md §4]; "
+             "Beam length: 'centre' = centre distance, 'radii' = R1 + R2 [PROP, docs/model.md §4]; "
              "the PB grid has no such choice. Run time per test includes compilation.", "",
              "| test | beam L | ours | memo | rel. diff | balls | run time (s) |",
              "|---|---|---:|---:|---:|---:|---:|"]

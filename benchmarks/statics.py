@@ -1,6 +1,7 @@
-"""Linear static solves of the grid calibration tests against the dynamic driver.
+"""Linear and non-linear static solves of the grid calibration tests against the dynamic
+driver.
 
-    python benchmarks/statics.py [--quick] [--repeats 3]
+    python benchmarks/statics.py [--quick] [--repeats 3] [--nonlinear]
 
 For SRT, ASM and MAT on the three shipped grids (configs/grids/*.toml, beam length
 'centre'): the dynamic test's value (grid_tests.run_grid_test, with its run time), the
@@ -9,9 +10,14 @@ linear static value (procedures/grid_statics.py), the static solve time (warm: t
 the same output wrt every named parameter: cg's implicit adjoint) as a ratio to one static
 solve, and the CG iterations. ASM is also run dynamically at a tenth of its force, where the
 linear model should hold (the memo's force shows stress stiffening). --quick: SRT only.
+--nonlinear adds the geometrically non-linear solve (statics.solve_nonlinear_static), see
+benchmarks/statics_nonlinear.py: ASM at 5.9, 20 and 40 N (and the config's force) against
+the dynamic test, SRT and MAT, value+gradient cost, the implicit gradient against central
+differences of the static model (ASM) and of the dynamic driver (SRT, ASM).
 Writes benchmarks/results/statics.md.
 """
 import argparse
+import json
 import os
 import sys
 import time
@@ -75,10 +81,28 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--nonlinear", action="store_true")
+    ap.add_argument("--rows", help="JSON file of the linear section's rows: read if it exists "
+                    "(the linear cases are not rerun), else written")
+    ap.add_argument("--cache", help="JSON file of the non-linear section's measured parts "
+                    "(statics_nonlinear._cached): parts found there are not rerun")
+    ap.add_argument("--parts", help="comma-separated non-linear parts to measure (asm, srt_mat, "
+                    "cost, static_fd, dynamic_fd); default all")
+    ap.add_argument("--nl-only", action="store_true",
+                    help="measure the non-linear parts into --cache only (no report)")
     args = ap.parse_args()
+    if args.nl_only:
+        from statics_nonlinear import nonlinear_section
+        nonlinear_section([], args.repeats, quick=args.quick, cache=args.cache,
+                          parts=args.parts.split(",") if args.parts else None)
+        return 0
     t0, load0 = time.perf_counter(), "%.1f" % os.getloadavg()[0]
     rows = []
-    for test in (("srt",) if args.quick else ("srt", "asm", "mat")):
+    reused = bool(args.rows and os.path.exists(args.rows))
+    if reused:
+        with open(args.rows) as fh:
+            rows = json.load(fh)
+    for test in () if rows else (("srt",) if args.quick else ("srt", "asm", "mat")):
         for name in GRIDS:
             rows.append(run_case(name, test, args.repeats))
             r = rows[-1]
@@ -86,15 +110,22 @@ def main():
                   f"({100 * (r['static'] / r['dynamic'] - 1):+.3f} %), solve {r['t_solve']:.3g} s, "
                   f"grad/solve {r['t_grad'] / r['t_solve']:.2f}, {r['iters']} CG iterations",
                   flush=True)
+    if args.rows and not os.path.exists(args.rows):
+        with open(args.rows, "w") as fh:
+            json.dump(rows, fh)
     meta = run_meta(t0, load0)
-    lines = ["# Linear static grid tests against the dynamic driver", "",
+    title = "Static grid tests (linear, non-linear)" if args.nonlinear else "Linear static grid tests"
+    lines = [f"# {title} against the dynamic driver", "",
              run_header(meta), "",
              f"`python benchmarks/statics.py{' --quick' if args.quick else ''} --repeats "
-             f"{args.repeats}`, float64, in one process. Dynamic: grid_tests.run_grid_test "
+             f"{args.repeats}{' --nonlinear' if args.nonlinear else ''}`, float64, in one process. Dynamic: grid_tests.run_grid_test "
              "(run time includes compilation). Static: procedures/grid_statics.py, CG tolerance "
              "1e-12 relative; solve and value+gradient times are the best of "
              f"{args.repeats} warm calls (compilation excluded); the gradient is wrt every named "
-             "parameter (PB: E*, kappa*, R_n, R_m, lambda_j; beams: E, nu, b_n, b_m, h_n, h_m).", "",
+             "parameter (PB: E*, kappa*, R_n, R_m, lambda_j; beams: E, nu, b_n, b_m, h_n, h_m)."
+             + (f" The rows of this table were read from `--rows` (measured by an earlier run "
+                f"of this script with the same --repeats; the header's time and load are this "
+                f"run's)." if reused else ""), "",
              "| test | grid | balls | free dofs | dynamic | static | static/dynamic - 1 | "
              "CG iterations | residual | static solve (s) | value+grad / solve | dynamic run (s) |",
              "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
@@ -126,6 +157,12 @@ def main():
             lines.append(f"| {r['name']} | {r['force']:g} | {r['static']:.5g} | {r['dynamic']:.5g} | "
                          f"{100 * (r['static'] / r['dynamic'] - 1):+.2f} % | {r['dynamic_small']:.5g} | "
                          f"{100 * (r['static'] / r['dynamic_small'] - 1):+.3f} % |")
+    if args.nonlinear:
+        from statics_nonlinear import nonlinear_section
+        lines += [""] + nonlinear_section(rows, args.repeats, quick=args.quick, cache=args.cache,
+                                          parts=args.parts.split(",") if args.parts else None)
+        meta = run_meta(t0, load0)
+        lines[2] = run_header(meta)
     write_report("statics.md", lines)
 
 

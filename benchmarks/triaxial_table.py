@@ -23,7 +23,7 @@ from bench_common import RESULTS, ROOT, fmt, run_header, run_meta, write_report 
 from jaxdem.procedures.study import load_study_config, run_study  # noqa: E402
 from jaxdem.procedures.triaxial import load_triaxial_config  # noqa: E402
 
-MEMO = {  # memo §3.1 / Figs. 41-43 (physics.md §9.1 rows 20, 31-33)
+MEMO = {  # memo §3.1 / Figs. 41-43 (docs/model.md §9.1 rows 20, 31-33)
     "AG_dry": dict(mr="239", porosity="0.379"),
     "AG_SS20_dry": dict(mr="similar", porosity="0.379"),
     "AG_wet": dict(mr="similar", porosity="0.379"),
@@ -70,7 +70,7 @@ def main():
             f"{r['volumetric_strain_at_peak'] * 100:.3f} | {r['wet_bridges_start']} | "
             f"{MEMO.get(k, {}).get('mr', '–')} | {genesis_s[k]:.0f} | {test_s[k]:.0f} |")
     lines += ["", "MR by the fraction of the deviator removed (secant from the peak, MPa; "
-              "physics.md §7 asks for it):", "",
+              "docs/model.md §7 asks for it):", "",
               "| case | 10 % | 25 % | 50 % | 100 % |", "|---|---:|---:|---:|---:|"]
     for k, r in cases.items():
         f = r["resilient_modulus"]["by_fraction"]

@@ -10,7 +10,8 @@ import sys
 
 
 def add_parser(subparsers):
-    c = subparsers.add_parser("calibrate", help="fit grid parameters to test targets (static path)")
+    c = subparsers.add_parser("calibrate", help="fit grid parameters to test targets "
+                              "(linear static, non-linear static or dynamic path)")
     c.add_argument("config", help="calibration TOML, e.g. configs/calibrate/ss20_pb.toml")
     c.add_argument("--out", default="runs/calibrate", help="output folder")
     c.add_argument("--verify", action="store_true",
@@ -37,9 +38,18 @@ def cmd_calibrate(args):
           f"   (condition {ident['condition_number']:.3g})")
     if ident["undetermined_parameters"]:
         print(f"  undetermined by the targets: {', '.join(ident['undetermined_parameters'])}")
+    for pair in ident["pairs"]:
+        print(f"  {' / '.join(pair['targets']):28s} gradient directions {pair['angle_deg']:.2f} deg "
+              f"apart; ratio {pair['model_ratio']:.4g} (target {pair['target_ratio']:.4g}), "
+              f"its sensitivity |d log ratio / d log p| {pair['ratio_elasticity_norm']:.3g}")
+    print(f"  {'cost':28s} {s['forward_equivalents']:.0f} forward-equivalents (a value-and-grad "
+          f"call = {s['call_cost']['ratio']:.2f} forward calls)")
     if "baseline_nelder_mead" in s:
         b = s["baseline_nelder_mead"]
         print(f"  {'nelder-mead baseline':28s} loss {b['loss']:.3e}, {b['forward_calls']} forward calls")
+    for r in s.get("dynamic_verify", []):
+        print(f"  {'dynamic ' + r['test'] + '.' + r['output']:28s} {r['dynamic']:.6g}   target "
+              f"{r['target']:.6g}   residual {100 * r['rel_residual']:+.2f} %")
     print(f"  wall time {s['wall_s']:.1f} s; wrote {os.path.join(args.out, 'summary.json')}, "
           f"{s['calibrated_grid_toml']}, {s['figure']}")
     return 0

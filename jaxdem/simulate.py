@@ -380,21 +380,88 @@ def _progress(done, total, t0, systems):
           file=sys.stderr, flush=True)
 
 
-def rollout(scene, system, n_steps, checkpoint_steps=True):
+def _invariant_leaves(fn, system):
+    """Flags, one per leaf of `system`, True where fn(system)[0] returns that leaf unchanged
+    (its jaxpr forwards the input variable to the output: masses, radii, bond lists and
+    parameters, the clamp velocities ...)."""
+    leaves, tree = jax.tree_util.tree_flatten(system)
+    closed = jax.make_jaxpr(lambda *a: fn(jax.tree_util.tree_unflatten(tree, a)))(*leaves)
+    outs = closed.jaxpr.outvars[:len(leaves)]
+    return [o is i for o, i in zip(outs, closed.jaxpr.invars)]
+
+
+def _sqrt_segments(n):
+    """Segments for nested checkpointing of n steps: the divisor of n nearest sqrt(n) when
+    one lies within a factor 2 of it (no shorter last segment, whose scan would compile
+    separately), else round(sqrt(n))."""
+    r = max(1.0, float(np.sqrt(n)))
+    divs = [d for d in range(max(1, int(r / 2)), int(2 * r) + 1) if n % d == 0]
+    return min(divs, key=lambda d: abs(d - r)) if divs else max(1, int(round(r)))
+
+
+def rollout(scene, system, n_steps, checkpoint_steps=True, segments=None, guard=True,
+            hoist=False):
     """Pure n-step trajectory on the system's current pair lists (no rebuilds): jit-, vmap-
     and grad-able. Returns (system, guard_ok): guard_ok False means a body moved more than
-    skin/2 and the fixed list may have missed a contact."""
+    skin/2 and the fixed list may have missed a contact.
+
+    checkpoint_steps: each step is rematerialised in reverse mode (the scan stores one
+    System per step, not every intermediate of the step).
+    segments: None, one scan over the n steps; an int S (or "sqrt": S near sqrt(n), a
+    divisor of n where one is near),
+    nested checkpointing: an outer scan over S checkpointed segments of n // S steps (the
+    remainder runs as a last, shorter segment), so reverse mode stores S + n / S Systems
+    instead of n, at the price of running each segment forward twice.
+    guard: evaluate guard_ok every step; False skips it (a scene without pair interactions
+    or walls, e.g. a grid alone, has no contact a fixed list could miss) and returns True.
+    hoist: the leaves a step leaves unchanged (found from its jaxpr) are closed over
+    instead of carried, so the scans carry, store and (in reverse mode) accumulate
+    cotangents for the changing state only."""
     step = make_step(scene)
 
-    def body(s, _):
-        ok = guard_ok(scene, s)
+    def full_body(s, _):
+        ok = guard_ok(scene, s) if guard else jnp.ones((), bool)
         s, _ = step(s)
         return s, ok
 
+    leaves, tree = jax.tree_util.tree_flatten(system)
+    keep = _invariant_leaves(lambda s: full_body(s, None), system) if hoist else [False] * len(leaves)
+    moving = [k for k, c in enumerate(keep) if not c]
+
+    def merge(dyn):
+        full = list(leaves)
+        for k, a in zip(moving, dyn):
+            full[k] = a
+        return jax.tree_util.tree_unflatten(tree, full)
+
+    def body(dyn, _):
+        s, ok = full_body(merge(dyn), None)
+        out = jax.tree_util.tree_leaves(s)
+        return [out[k] for k in moving], ok
+
     if checkpoint_steps:
         body = jax.checkpoint(body)
-    s, ok = jax.lax.scan(body, system, None, length=n_steps)
-    return s, jnp.all(ok)
+    dyn0 = [leaves[k] for k in moving]
+    if segments is None:
+        dyn, ok = jax.lax.scan(body, dyn0, None, length=n_steps)
+        return merge(dyn), jnp.all(ok)
+    n_seg = _sqrt_segments(n_steps) if segments == "sqrt" else int(segments)
+    n_seg = min(max(n_seg, 1), max(n_steps, 1))
+    inner, rest = divmod(n_steps, n_seg)
+
+    def segment(length):
+        @jax.checkpoint
+        def run(d, _):
+            d, ok = jax.lax.scan(body, d, None, length=length)
+            return d, jnp.all(ok)
+        return run
+
+    dyn, ok = jax.lax.scan(segment(inner), dyn0, None, length=n_seg)
+    ok = jnp.all(ok)
+    if rest:
+        dyn, ok_rest = segment(rest)(dyn, None)
+        ok = ok & ok_rest
+    return merge(dyn), ok
 
 
 def prepare(scene, system, capacity_multiplier=1.5):

@@ -1,4 +1,5 @@
-r"""Linear static equilibrium of a bonded scene, matrix-free, with implicit gradients.
+r"""Static equilibrium of a bonded scene, linear and geometrically non-linear, matrix-free,
+with implicit gradients.
 
 The third way to run a scene, beside the `Simulation` driver and the differentiable
 `rollout` (jaxdem/simulate.py): no time stepping, the static solution of the problem
@@ -47,6 +48,59 @@ check_factor * tol` (the recursive CG residual may drift a little from the true 
 the host wrapper `solve_checked` raises StaticConvergenceError when it fails.
 `cg_iterations` counts the iterations of the same preconditioned CG (a diagnostic, not
 differentiated).
+
+Geometrically non-linear statics (solve_nonlinear_static)
+----------------------------------------------------------
+The same unknowns and the same kernel, without the linearisation: equilibrium
+R_f(q) = (F(q) + f)_f = 0 under the full kinematics of the incremental bond law (updated
+positions and contact normals, contact-point arms, the frame and stored shear / bending
+carried with the rotating contact plane). The kernel is incremental (hypoelastic): its force
+depends on the path, not only on q. F(q) is made a function of q alone by fixing the path
+(internal_force): the straight path s q, s from 0 to 1, in `substeps` equal sub-increments
+from the rest state; sub-increment k runs the kernel once with the bodies at the midpoint
+x0 + (k + 1/2) u / S, velocities u / S, spins theta / S, dt = 1 (theta: the integral of the
+spin, as in the time step, where orientations do not enter the bond law); then one
+evaluation with a zero increment at the end configuration x0 + u projects the stored vectors
+onto the final contact planes and gives the force and moment with the final arms. This is
+what the dynamic driver integrates with thousands of small end-point increments; the
+midpoint rule makes the sub-increment error O(1/S^2) on the geometric terms (ASM of
+ss20_beam at 40 N: k_t = 0.21933, 0.21918, 0.21914 N m/deg at S = 1, 2, 4, so S = 2 is
+0.02 % from the S -> infinity limit; the default is 2; a chain bent to 29 degrees is
+within 1.1e-3 of the exact polygon at S = 2 and 2.7e-4 at S = 4,
+tests/test_statics_nonlinear.py). The dynamic tests reach their end state by another path
+(the ASM: a damped transient from the full dead load at t = 0; SRT, MAT: a slow clamp
+motion); the path enters only through the hypoelastic carry of the stored shear and bending
+(normal forces are path-independent to the sub-increment error), and the measured ASM
+differences are 0.01 % (benchmarks/results/statics.md). F is differentiable in q, and equal
+to the linear solver's -K q to first order (at q = 0 the midpoint geometry is the
+reference one).
+
+One point needs care: the carry of a stored vector onto a new plane keeps its magnitude
+(|v| P v / |P v|), whose jax derivative at v = 0 is zero instead of the in-plane projection,
+so a bond whose stored shear or bending moment is exactly zero (the rest state; symmetric
+pulls such as the SRT) would lose its stiffness from the tangent. Before each kernel call the
+stored shear force and bending moment get SEED (1e-100) times the bond frame t1 (in the
+plane): below the last bit of any stored value above 1e-84, so no value changes, and
+the carry of a zero vector then has the in-plane projection as its derivative.
+
+Newton-Krylov: the tangent J = dR/dq_f is jax.linearize of internal_force (the kernel's own
+forward-mode derivative), matrix-free. It is not symmetric (the kernel is hypoelastic: a
+relative asymmetry ~5e-4 measured on the ASM at 40 N), so the Newton steps use
+Jacobi-preconditioned BiCGSTAB (bicgstab here: a while_loop with one operator product per
+pass, which keeps the compiled loop small), with the inexact-Newton forcing
+min(1e-2, |R| / |b|). The first Newton step from q = 0 solves the linear problem (the
+tangent there is -K). load_steps > 1 applies the load (and the prescribed displacement) in
+equal steps, each solved from the last equilibrium; one step suffices for the grid tests
+(Newton iterations per case in benchmarks/results/statics.md).
+
+Derivatives: the solve is a lax.custom_root of R(q_f; p) with p every traced input (bond
+parameters, loads, prescribed displacements). Its derivative is the implicit one,
+dq/dp = -J^-1 dR/dp at the converged equilibrium: one BiCGSTAB solve with J (forward mode)
+or J^T (reverse mode, through lax.custom_linear_solve's transpose) to adjoint_tol, never a
+derivative of the Newton iterations. Convergence: residual = |R_f(q)| / |b| (b the linear
+problem's right-hand side f_f - K_fc q_c), converged when every load step's Newton loop
+reached tol and the final residual is below CHECK_FACTOR tol; solve_nonlinear_checked raises
+StaticConvergenceError otherwise.
 """
 from __future__ import annotations
 
@@ -213,3 +267,229 @@ def cg_iterations(scene, system, free, prescribed=None, load=None, tol=DEFAULT_T
     k, _, r, _, _ = jax.lax.while_loop(cond, body, (0, jnp.zeros_like(rhs), rhs, z0,
                                                     jnp.vdot(rhs, z0)))
     return k, jnp.linalg.norm(r) / bnorm
+
+
+# -- geometrically non-linear statics ------------------------------------------------------
+
+DEFAULT_NL_TOL = 1e-10
+DEFAULT_SUBSTEPS = 2
+# a seed stored shear force / bending moment (N, N m) along the bond frame: below the last
+# bit of any stored value that is not exactly zero, so it changes no value; it gives the
+# magnitude-preserving carry of a zero stored vector its in-plane derivative (module docstring)
+SEED = 1e-100
+
+
+def _seeded(blist):
+    """The bond list with SEED t1 added to the stored shear force and bending moment."""
+    s = blist.state
+    e = SEED * s.frame
+    return blist.replace(state=s.replace(fs=s.fs + e, mb=s.mb + e))
+
+
+def internal_force(scene, system, q, substeps=DEFAULT_SUBSTEPS):
+    """Generalised bond force (N,6) at the total displacement q (N,6) from the reference:
+    the incremental kernel stepped from rest along the straight path s q, s in [0, 1], in
+    `substeps` equal sub-increments with the geometry at each sub-increment's midpoint, then
+    evaluated once with a zero increment at the end configuration x0 + u (module docstring).
+    Equal to F(q) of the linear solver to first order in q."""
+    b = system.bodies
+    dtype = b.position.dtype
+    x0 = b.position
+    one = jnp.ones((), dtype)
+    u, th = q[:, :3], q[:, 3:]
+    pairs = tuple(zip(scene.bonds, system.bond_params))
+    blists0 = tuple(_at_rest(bl) for bl in system.bonds)
+
+    def step(blists, k):
+        s = (k + 0.5) / substeps
+        body = b.replace(position=x0 + s * u, velocity=u / substeps, omega=th / substeps)
+        return tuple(_bond_contacts(inter, params, _seeded(bl), body, one)[1]
+                     for (inter, params), bl in zip(pairs, blists)), None
+
+    blists, _ = jax.lax.scan(step, blists0, jnp.arange(substeps, dtype=dtype))
+    body = b.replace(position=x0 + u, velocity=jnp.zeros_like(u), omega=jnp.zeros_like(th))
+    force = jnp.zeros((b.n, 6), dtype)
+    for (inter, params), bl in zip(pairs, blists):
+        s, _ = _bond_contacts(inter, params, _seeded(bl), body, one)
+        force = force + jnp.concatenate([s.force, s.moment], -1)
+    return force
+
+
+@pytree
+class NonlinearStaticSolution:
+    """q (N,6) generalised displacement (u in m; theta, the integral of the spin along the
+    path, rad), the prescribed values on fixed dofs; force (N,6) generalised bond force on
+    each body at q (internal_force); residual: |R_f(q)| / |b| at the full load (R = force +
+    load on the free dofs, b = f_f - K_fc q_c the linear problem's right-hand side);
+    converged: every load step's Newton loop ended at |R| <= tol |b| and the final residual
+    is below CHECK_FACTOR tol; iterations: Newton iterations over all load
+    steps; krylov_iterations: BiCGSTAB iterations over all Newton steps."""
+    q: jax.Array
+    force: jax.Array
+    residual: jax.Array
+    converged: jax.Array
+    iterations: jax.Array
+    krylov_iterations: jax.Array
+
+
+def bicgstab(matvec, b, d, tol, maxiter, x0=None):
+    """Preconditioned BiCGSTAB (right preconditioner x -> x / d) for A x = b, stopping at
+    |b - A x| <= tol |b| (the recursive residual) or maxiter iterations. Returns (x,
+    iterations, relative residual). Each pass of the while_loop is one half-iteration with
+    one product A v (the two halves selected by parity), so the operator appears once in the
+    compiled loop. Not differentiable (the implicit solves wrap it in custom_linear_solve)."""
+    x = jnp.zeros_like(b) if x0 is None else x0
+    r = b if x0 is None else b - matvec(x)
+    bnorm = jnp.linalg.norm(b)
+    bnorm = jnp.where(bnorm > 0, bnorm, 1.0)
+    rhat = r
+    one = jnp.ones((), b.dtype)
+    z = jnp.zeros_like(b)
+
+    def cond(c):
+        h, _, r, *_ = c
+        return (jnp.linalg.norm(r) > tol * bnorm) & (h < 2 * maxiter)
+
+    def body(c):
+        h, x, r, p, v, s, rho, alpha, omega = c
+        first = h % 2 == 0
+        # first half: new search direction p, product v = A p / d
+        rho_new = jnp.vdot(rhat, r)
+        beta = (rho_new / rho) * (alpha / omega)
+        p_new = r + beta * (p - omega * v)
+        w = matvec(jnp.where(first, p_new, s) / d)
+        # first half: alpha, s = r - alpha v; second half: omega, x and r
+        alpha_new = rho_new / jnp.vdot(rhat, w)
+        s_new = r - alpha_new * w
+        tt = jnp.vdot(w, w)
+        om = jnp.where(tt > 0, jnp.vdot(w, s) / jnp.where(tt > 0, tt, 1.0), 0.0)
+        x2 = x + alpha * p / d + om * s / d
+        r2 = s - om * w
+        # a first half leaves r at s_new so the stopping test sees the half-step residual
+        return (h + 1,
+                jnp.where(first, x, x2),
+                jnp.where(first, s_new, r2),
+                jnp.where(first, p_new, p),
+                jnp.where(first, w, v),
+                jnp.where(first, s_new, s),
+                jnp.where(first, rho_new, rho),
+                jnp.where(first, alpha_new, alpha),
+                jnp.where(first, omega, om))
+
+    h, x, r, p, v, s, rho, alpha, omega = jax.lax.while_loop(
+        cond, body, (0, x, r, z, z, z, one, one, one))
+    # stopped after a first half (|s| small): x takes the alpha step
+    x = jnp.where(h % 2 == 1, x + alpha * p / d, x)
+    return x, (h + 1) // 2, jnp.linalg.norm(r) / bnorm
+
+
+def solve_nonlinear_static(scene, system, free, prescribed=None, load=None, tol=DEFAULT_NL_TOL,
+                           load_steps=1, substeps=DEFAULT_SUBSTEPS, max_newton=25,
+                           maxiter=None, adjoint_tol=None):
+    """Static equilibrium of the bonded scene under the kinematics of the incremental bond
+    kernel: R_f(q_f) = (internal_force(q) + load)_f = 0 by Newton-Krylov with load stepping
+    (pure, jit- and grad-able with scene and free closed over).
+
+    free, prescribed, load: as solve_linear_static. load_steps: the load and the prescribed
+    displacement applied in that many equal steps, each solved by Newton from the previous
+    equilibrium. Newton: the tangent J = dR/dq_f (jax.linearize of internal_force) solved by
+    Jacobi-preconditioned BiCGSTAB to the relative tolerance min(1e-2, max(|R| / |b|,
+    0.1 tol |b| / |R|)) (inexact Newton: superlinear, and no tighter than the last step to
+    tol / 10 needs), at most maxiter iterations (None: the number of free dofs), until
+    |R| <= tol |b| (b: the linear right-hand side) or max_newton iterations per load step.
+    tol and max_newton may be traced. The solution is a
+    lax.custom_root of R: its derivative with respect to every traced input (bond parameters,
+    loads, prescribed displacements) is -J^-1 dR/dp at the equilibrium, one BiCGSTAB solve
+    with J (forward mode) or J^T (reverse mode) to adjoint_tol (default tol / 100), never the
+    Newton iterations. Returns a NonlinearStaticSolution."""
+    b = system.bodies
+    n, dtype = b.n, b.position.dtype
+    free = np.asarray(free)
+    if prescribed is None:
+        prescribed = jnp.zeros((n, 6), dtype)
+    if load is None:
+        load = jnp.concatenate([b.applied_force, b.applied_moment], -1)
+    adjoint_tol = tol / 100 if adjoint_tol is None else adjoint_tol
+    maxiter = len(free) if maxiter is None else maxiter
+    fixed = jnp.asarray(np.setdiff1d(np.arange(6 * n), free))
+    q_c = jnp.zeros(6 * n, dtype).at[fixed].set(jnp.reshape(prescribed, -1)[fixed])
+    lf = jnp.reshape(load, -1)[free]
+    jac, diag = linear_operator(scene, system)
+    d = jax.lax.stop_gradient(jnp.reshape(diag, -1)[free])
+    d = -jnp.where(d > 0, d, 1.0)                   # J ~ -K: the preconditioner's sign
+    # the reference |R_start|: the linear problem's right-hand side |f_f - K_fc q_c|
+    scale = jnp.linalg.norm(jnp.reshape(jac(jnp.reshape(q_c, (n, 6))), -1)[free] + lf)
+    scale = jax.lax.stop_gradient(jnp.where(scale > 0, scale, 1.0))
+
+    def res(qf, lam, sysm, qc, lf):
+        q = jnp.reshape((lam * qc).at[free].set(qf), (n, 6))
+        return jnp.reshape(internal_force(scene, sysm, q, substeps), -1)[free] + lam * lf
+
+    # the solve itself sees the inputs as constants (custom_root differentiates f only)
+    const = jax.lax.stop_gradient((system, q_c, lf))
+    one = jnp.ones((), dtype)
+    qf0 = jnp.zeros(len(free), dtype)
+
+    def newton(lam, qf):
+        """Newton at load factor lam from qf: each pass linearises R at the iterate (its value
+        is the residual tested) and, unless that is below tol, takes one BiCGSTAB step."""
+        def cond(c):
+            return ~c[2] & (c[0] <= max_newton)
+
+        def body(c):
+            k, x, _, _, kk = c
+            r, jv = jax.linearize(lambda y: res(y, lam, *const), x)
+            rn = jnp.linalg.norm(r)
+            done = rn <= tol * scale
+            # superlinear forcing, no tighter than a step to tol / 10 needs
+            eta = jnp.clip(jnp.maximum(rn / scale, 0.1 * tol * scale / rn), 0.0, 1e-2)
+            dx, kb, _ = bicgstab(jv, jnp.where(done, 0.0, -r), d, eta, maxiter)
+            return k + 1, x + dx, done, rn, kk + kb
+
+        k, qf, done, rn, kk = jax.lax.while_loop(
+            cond, body, (0, qf, jnp.asarray(False), jnp.asarray(jnp.inf, dtype), 0))
+        return k - 1, kk, qf, done
+
+    def solve(_, qf_init):
+        def step(c, i):
+            k_tot, kk_tot, ok, qf = c
+            k, kk, qf, done = newton((i + 1.0) / load_steps, qf)
+            return (k_tot + k, kk_tot + kk, ok & done, qf), None
+
+        (k_tot, kk_tot, ok, qf), _ = jax.lax.scan(
+            step, (0, 0, jnp.asarray(True), qf_init), jnp.arange(load_steps, dtype=dtype))
+        # custom_root's aux takes float tangents: the counts and flag travel as floats
+        return qf, jnp.stack([k_tot.astype(dtype), kk_tot.astype(dtype), ok.astype(dtype)])
+
+    def f(qf):
+        return res(qf, one, system, q_c, lf)
+
+    def tangent_solve(g, y):
+        def inv(mv, v):
+            return bicgstab(mv, v, d, adjoint_tol, maxiter)[0]
+        return jax.lax.custom_linear_solve(g, y, inv, transpose_solve=inv)
+
+    qf, aux = jax.lax.custom_root(f, qf0, solve, tangent_solve, has_aux=True)
+    aux = jax.lax.stop_gradient(aux)
+    k_tot, kk_tot, ok = aux[0].astype(int), aux[1].astype(int), aux[2] > 0
+    q = jnp.reshape(q_c.at[free].set(qf), (n, 6))
+    force = internal_force(scene, system, q, substeps)
+    rn = jnp.linalg.norm(jnp.reshape(force, -1)[free] + lf)
+    residual = jax.lax.stop_gradient(rn / scale)
+    return NonlinearStaticSolution(q, force, residual, ok & (residual <= CHECK_FACTOR * tol),
+                                   k_tot, kk_tot)
+
+
+def solve_nonlinear_checked(scene, system, prescribed=None, load=None, tol=DEFAULT_NL_TOL,
+                            **kw):
+    """Host-side: check the scene, solve the non-linear problem (jitted) and raise
+    StaticConvergenceError when Newton misses its tolerance."""
+    check_scene(scene, system)
+    free = free_dofs(system)
+    sol = jax.jit(lambda s, p, f: solve_nonlinear_static(scene, s, free, p, f, tol, **kw))(
+        system, prescribed, load)
+    if not bool(sol.converged):
+        raise StaticConvergenceError(f"non-linear static solve: relative residual "
+                                     f"{float(sol.residual):.3g} > tol {tol:g} after "
+                                     f"{int(sol.iterations)} Newton iterations")
+    return sol

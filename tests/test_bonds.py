@@ -1,4 +1,4 @@
-"""Bonded chains against closed forms (physics.md §10.7 parallel bond, §10.8 beam)."""
+"""Bonded chains against closed forms (docs/model.md §10.7 parallel bond, §10.8 beam)."""
 import jax.numpy as jnp
 import numpy as np
 import pytest

@@ -175,7 +175,13 @@ def test_calibrated_toml_escapes_strings_and_keeps_variants(tmp_path):
     (("[params.emod]", "[params.emodd]"), None),
     (("hi = 1e11", "hi = 1e6"), "params.emod.hi"),
     (("start = 4.2e8", "start = 2e11"), "params.emod.start"),
-    (('path = "static"', 'path = "dynamic"'), "path"),
+    (('path = "static"', 'path = "quasi"'), "path"),
+    (("[optimizer]", "[regularization]\nweight = -1.0\n[optimizer]"), "regularization.weight"),
+    (("[optimizer]", "[regularization]\ncenter = \"config\"\n[optimizer]"), "regularization.weight"),
+    (("[optimizer]", "[regularization]\nweight = 0.1\ncenter = \"middle\"\n[optimizer]"),
+     "regularization.center"),
+    (("[optimizer]", "[analysis]\nat_begin = true\n[optimizer]"), "analysis.at_begin"),
+    (("[optimizer]", "[optimizer]\nbaseline_max_iter = 0"), "optimizer.baseline_max_iter"),
     (('method = "lbfgs"', 'method = "bfgs"'), "optimizer.method"),
     (("[optimizer]", "[optimizer]\nmax_iters = 3"), "optimizer.max_iters"),
 ])
@@ -205,3 +211,188 @@ def test_verify_reruns_the_target_test_dynamically(tmp_path, srt_tests):
     assert rows[0]["dynamic"] == pytest.approx(127.0, rel=1e-3)
     assert abs(f0 - 127.0) / 127.0 > 0.05          # the config's own 135.6 N would fail
     assert os.path.isfile(tmp_path / "v" / "verify_srt" / "summary.json")
+
+
+def _optional_paths():
+    """{path: whether this build has it} for the two paths beyond the linear static one."""
+    import inspect
+    from jaxdem.procedures import grid_statics as GS
+    has = {"static-nonlinear": "nonlinear" in inspect.signature(GS.StaticGridTest).parameters}
+    try:
+        import jaxdem.procedures.grid_dynamic  # noqa: F401
+        has["dynamic"] = True
+    except ImportError:
+        has["dynamic"] = False
+    return has
+
+
+def test_path_selection_builds_the_named_model_or_names_the_path(srt_tests):
+    """path = "static" builds grid_statics.StaticGridTest (linear); "static-nonlinear" and
+    "dynamic" build StaticGridTest(nonlinear=True) / grid_dynamic.DynamicGridTest when this
+    build has them (with the same parameter names and config values) and otherwise raise a
+    ConfigError naming `path`; an unknown path is a ConfigError naming it."""
+    from calibrate.core import make_test
+    from jaxdem.procedures import grid_statics as GS
+    st = srt_tests["srt"]
+    assert isinstance(st, GS.StaticGridTest) and not getattr(st, "nonlinear", False)
+    with pytest.raises(ConfigError, match="path"):
+        Problem(GRID, [Target("srt", "force_at_1pct_N", 127.0)], [Bounded("emod", 1e7, 1e11)],
+                path="quasi")
+    for path, present in _optional_paths().items():
+        if present:
+            obj = make_test(st.grid, "srt", st.tcfg, path)
+            if path == "static-nonlinear":
+                assert isinstance(obj, GS.StaticGridTest) and obj.nonlinear
+            else:
+                from jaxdem.procedures.grid_dynamic import DynamicGridTest
+                assert isinstance(obj, DynamicGridTest)
+            assert {k: float(v) for k, v in obj.values0.items()} == \
+                {k: float(v) for k, v in st.values0.items()}
+        else:
+            with pytest.raises(ConfigError, match=r"^path: '" + path):
+                make_test(st.grid, "srt", st.tcfg, path)
+
+
+@pytest.mark.slow
+def test_nonlinear_and_dynamic_paths_give_the_linear_srt_force(srt_tests):
+    """The SRT force at 1 % on the non-linear static and the dynamic paths (make_test, where
+    this build has them) agrees with the linear static one within 1 % (the linear static
+    and dynamic-driver forces differ by -0.017 %, benchmarks/results/statics.md; the
+    geometric non-linearity of a 1 % pull is of that order). Slow: compiles a Newton solve
+    and a checkpointed rollout: 241 s for both, measured on the shared 2-core machine at a
+    load average of ~14)."""
+    from calibrate.core import make_test
+    st = srt_tests["srt"]
+    f_lin = float(jax.jit(st)(st.values0)["force_at_1pct_N"])
+    present = [p for p, ok in _optional_paths().items() if ok]
+    if not present:
+        pytest.skip("neither the non-linear static nor the dynamic path is in this build")
+    for path in present:
+        obj = make_test(st.grid, "srt", st.tcfg, path)
+        f = float(jax.jit(obj)(obj.values0)["force_at_1pct_N"])
+        assert f == pytest.approx(f_lin, rel=1e-2), path
+
+
+def test_regularization_fixes_the_null_direction_at_the_center(srt_tests):
+    """One SRT target, two parameters (E*, R̄_m) and the prior w sum (log p - log c)^2 toward
+    the config (c = 700 MPa, 1.0 mm; start 40 % off). At the minimum the gradient of the data
+    term, 2 r (1 + r) E, balances the prior's, 2 w (log p - log c), so log p - log c is
+    antiparallel to the SRT elasticities E = d log F / d log p (r > 0: the answer stays
+    above 127 N): the cosine of their angle is -1 to 1e-6 (the optimiser stops at gradient
+    norm 1e-10 against ~0.3 at the start), and the combination the SRT cannot see stays at
+    the config's. The SRT residual is that of the 1-d fit with the prior: ~ r0 w / (|E|^2 +
+    w) = 2.7e-4 for r0 = +6.8 % (the config's 135.6 N) and |E|^2 = 2.5: between 0 and 1e-3.
+    Weight 0 gives the same loss as no regularization (to 1e-15)."""
+    from calibrate.core import Regularization
+    free = [Bounded("emod", 1e7, 1e11), Bounded("pb_rad_mid", 1e-4, 2.9e-3)]
+    tg = [Target("srt", "force_at_1pct_N", 127.0)]
+    start = {"emod": 4.2e8, "pb_rad_mid": 1.4e-3}
+    pr = Problem(GRID, tg, free, start, tests=srt_tests, regularization=Regularization(1e-2))
+    assert pr.center == {"emod": E0, "pb_rad_mid": RM0}
+    r = minimize(pr, "lbfgs", gtol=1e-10, rtol=0.0, max_iter=200)
+    assert r["stop"].startswith("grad_norm")
+    p = r["params"]
+    d = np.log([p["emod"] / E0, p["pb_rad_mid"] / RM0])
+    e = np.asarray(identifiability(pr, p)["elasticities"])[0]
+    assert d @ e / (np.linalg.norm(d) * np.linalg.norm(e)) == pytest.approx(-1.0, abs=1e-6)
+    res = pr.report(p)[0][0]["rel_residual"]
+    assert 0 < res < 1e-3
+    z = jnp.asarray(pr.z0)
+    p0 = Problem(GRID, tg, free, start, tests=srt_tests, regularization=Regularization(0.0))
+    p1 = Problem(GRID, tg, free, start, tests=srt_tests)
+    assert float(p0.value(z)) == pytest.approx(float(p1.value(z)), rel=1e-15)
+    assert float(pr.value(z)) > float(p1.value(z))
+    start_c = Problem(GRID, tg, free, start, tests=srt_tests,
+                      regularization=Regularization(1e-2, "start"))
+    assert start_c.center == start
+
+
+def test_parallel_targets_show_as_a_zero_angle_and_a_dead_ratio(srt_tests):
+    """SRT force and SRT stiffness (= F / delta, the same output scaled) as two targets whose
+    ratio is not the model's: their gradient directions are parallel (angle 0 to 1e-6 deg),
+    the ratio's elasticities vanish (norm < 1e-10), so no parameter step can close the
+    ratio's gap (min-norm step None) and the two singular values are one positive and one
+    zero (< 1e-10 of the first). closing_steps for the force: E* alone by 127 / F (F is
+    linear in E*: factor to 1e-12, the evaluated force residual < 1e-10), and the other
+    target's predicted residual equals the evaluated one (to 1e-12)."""
+    from calibrate.core import closing_steps
+    free = [Bounded("emod", 1e7, 1e11), Bounded("pb_rad_mid", 1e-4, 2.9e-3)]
+    pr = Problem(GRID, [Target("srt", "force_at_1pct_N", 127.0),
+                        Target("srt", "stiffness_N_per_m", 1.7e5)], free, tests=srt_tests)
+    p = {"emod": E0, "pb_rad_mid": RM0}
+    idn = identifiability(pr, p)
+    (pair,) = idn["pairs"]
+    assert pair["angle_deg"] < 1e-6 and pair["ratio_elasticity_norm"] < 1e-10
+    assert pair["min_norm_log_step"] is None
+    assert pair["target_ratio"] != pytest.approx(pair["model_ratio"], rel=1e-3)
+    s = idn["singular_values"]
+    assert s[0] > 0.5 and s[1] < 1e-10 * s[0]
+    cl = closing_steps(pr, p, 0, idn, evaluate=True)
+    f0 = pr.report(p)[0][0]["value"]
+    st = next(x for x in cl["steps"] if x["param"] == "emod")
+    assert st["reachable"] and st["factor"] == pytest.approx(127.0 / f0, rel=1e-12)
+    ev = st["evaluated_rel_residuals"]
+    assert abs(ev["srt.force_at_1pct_N"]) < 1e-10
+    assert ev["srt.stiffness_N_per_m"] == pytest.approx(
+        st["predicted_rel_residuals"]["srt.stiffness_N_per_m"], abs=1e-12)
+
+
+def test_lbfgs_needs_far_fewer_evaluations_than_nelder_mead_with_five_parameters(srt_tests):
+    """All five PB parameters, the SRT target and the prior (weight 1e-2, toward the config),
+    from E*, R̄_m 40 % off (ss20_pb_srt5.toml's problem): both reach the same minimum (losses
+    within 1e-6 relative, the Nelder-Mead tolerance region), and L-BFGS's cost, its value-
+    and-grad calls at a gradient call's cost of 4 forward calls (measured 1.9-3.8 on this
+    problem, call_cost; 4 is the conservative side), is at least 4x below Nelder-Mead's
+    forward calls (measured 11.1x and 14.4x in total with the measured ratio,
+    benchmarks/results/calibrate.md)."""
+    from calibrate.core import Regularization
+    free = [Bounded("emod", 1e7, 1e11), Bounded("pb_rad_mid", 1e-4, 2.9e-3),
+            Bounded("krat", 0.2, 20.0), Bounded("pb_rad_node", 1e-3, 5e-3),
+            Bounded("pb_rmul_join", 0.2, 5.0)]
+    pr = Problem(GRID, [Target("srt", "force_at_1pct_N", 127.0)], free,
+                 {"emod": 4.2e8, "pb_rad_mid": 1.4e-3}, tests=srt_tests,
+                 regularization=Regularization(1e-2))
+    lb = minimize(pr, "lbfgs", gtol=1e-9, rtol=1e-13, max_iter=200)
+    nm = minimize(pr, "nelder-mead", max_iter=20000)
+    assert nm["loss"] == pytest.approx(lb["loss"], rel=1e-6)
+    assert nm["n_f"] >= 4 * (4 * lb["n_vg"])
+
+
+def test_compare_to_baseline_counts_to_the_common_goal():
+    """compare_to_baseline on a made-up pair of histories: the goal is the lower final loss
+    times (1 + 1e-6); each method's count is the first history entry within it (L-BFGS:
+    forward calls + value-and-grad calls x the cost ratio); exact arithmetic."""
+    from calibrate.run import compare_to_baseline
+    s = dict(loss=1.0, forward_equivalents=30.0, optimizer_wall_s=2.0, call_cost=dict(ratio=3.0),
+             history=[dict(loss=5.0, n_vg=1, n_f=0), dict(loss=1.0000001, n_vg=8, n_f=0),
+                      dict(loss=1.0, n_vg=10, n_f=0)],
+             baseline_nelder_mead=dict(loss=1.0000005, forward_calls=400, wall_s=10.0,
+                                       history=[dict(loss=9.0, n_f=1), dict(loss=1.01, n_f=100),
+                                                dict(loss=1.0000005, n_f=250)]))
+    c = compare_to_baseline(s)
+    assert c["loss_goal"] == pytest.approx(1.000001, rel=1e-15)
+    assert c["gradient_forward_equivalents_to_goal"] == 24.0
+    assert c["nm_forward_calls_to_goal"] == 250
+    assert c["evaluation_ratio"] == pytest.approx(250 / 24.0)
+    assert c["evaluation_ratio_total"] == pytest.approx(400 / 30.0) and c["wall_ratio"] == 5.0
+
+
+def test_shipped_configs_load_with_their_paths_and_priors():
+    """Every configs/calibrate/*.toml loads; the three-target configs name all three tests
+    with the memo's values (docs/model.md §9.1: 127 N, 0.15 Nm/deg, 85.4 MPa; 1.05e5 N/m, 0.47
+    Nm/deg, 62.3 MPa), a prior toward the config and the analysis at the start; a
+    [regularization] / [analysis] / path given in a config comes back as given."""
+    from calibrate.core import Regularization
+    d = os.path.join(ROOT, "configs", "calibrate")
+    cfgs = {n: load_calibration_config(os.path.join(d, n)) for n in sorted(os.listdir(d))
+            if n.endswith(".toml")}
+    assert {"ss20_pb_all.toml", "tx160_beam_all.toml", "ss20_pb_srt5.toml"} <= set(cfgs)
+    want = {"ss20_pb_all.toml": [127.0, 0.15, 85.4e6], "tx160_beam_all.toml": [1.05e5, 0.47, 62.3e6]}
+    for n, vals in want.items():
+        c = cfgs[n]
+        assert [t.test for t in c["targets"]] == ["srt", "asm", "mat"]
+        assert [t.value for t in c["targets"]] == vals
+        assert c["regularization"] == Regularization(1e-2, "config")
+        assert c["analysis"]["at_start"] and c["path"] == "static"
+    assert len(cfgs["ss20_pb_srt5.toml"]["free"]) == 5
+    assert cfgs["ss20_pb.toml"]["regularization"] is None

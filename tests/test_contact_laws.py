@@ -1,4 +1,4 @@
-"""Contact laws against closed forms and the fistPkg two-grain numbers (physics.md §10.1)."""
+"""Contact laws against closed forms and the fistPkg two-grain numbers (docs/model.md §10.1)."""
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -25,7 +25,7 @@ def _geom(overlaps):
 
 def test_hertz_coefficient_matches_fistpkg():
     hn, ss = hertz_coefficients(R1, R2, E, E, NU, NU)
-    # xlsx lists knSquig = 1.0833e9; physics.md derives s_s = 1.4932e9 (5 digits given)
+    # xlsx lists knSquig = 1.0833e9; docs/model.md derives s_s = 1.4932e9 (5 digits given)
     assert float(hn) == pytest.approx(1.083305e9, rel=1e-6)
     assert float(ss) == pytest.approx(1.4932e9, rel=5e-5)
 

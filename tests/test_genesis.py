@@ -71,7 +71,7 @@ def test_servo_closes_at_v_lim_then_holds_the_target_pressure():
     """With no wall contact the servo closes at exactly v_lim; once touching, the gain
     G = alpha A / (sum k dt) drives the pressure to the target. The single ball is held, so
     the end state is exact: P = k_n delta / A with the linear facet law k_n = pi R E*
-    (physics.md §2). Tolerance 1e-6: the servo's fixed point, reached geometrically."""
+    (docs/model.md §2). Tolerance 1e-6: the servo's fixed point, reached geometrically."""
     target = 2e5
     sc, s = _one_ball_in_box(target)
     sim = Simulation(sc, s)
@@ -136,7 +136,7 @@ def test_wall_strain_of_a_moved_box():
 
 
 def test_servo_gain_formula():
-    """The gain after a refresh step equals alpha * A / (sum k_n * dt) (physics.md §6.2),
+    """The gain after a refresh step equals alpha * A / (sum k_n * dt) (docs/model.md §6.2),
     to round-off (1e-12)."""
     sc, s = _one_ball_in_box(1e5)
     sim = Simulation(sc, s)

@@ -1,4 +1,4 @@
-"""Grain size distributions and the overlapping grain cloud (physics.md §6.1 step 2, §9.5-9.6)."""
+"""Grain size distributions and the overlapping grain cloud (docs/model.md §6.1 step 2, §9.5-9.6)."""
 from __future__ import annotations
 
 import numpy as np

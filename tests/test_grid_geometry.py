@@ -1,5 +1,5 @@
 """Geogrid set generator: memo Eqs. (1)-(6) numbers, ball/bond counts, contact geometry,
-beamed strings, triaxial lattice, exclusion region, input checks (physics.md §3.6, §4, §9)."""
+beamed strings, triaxial lattice, exclusion region, input checks (docs/model.md §3.6, §4, §9)."""
 import dataclasses
 import math
 import os

@@ -52,7 +52,7 @@ def test_grid_only_scene_traces_no_grain_or_wall_kernels():
 
 
 def test_srt_beamed_matches_the_chain_prediction():
-    """physics.md §10.9: the beamed SS20 rib chain (L = centre distance) predicts 133.8 N at
+    """docs/model.md §10.9: the beamed SS20 rib chain (L = centre distance) predicts 133.8 N at
     1 % (memo 127 N). The DEM SRT (junction clamps, quasi-static pull) must agree with that
     spring-network number within 2 % (the clamps are not exactly at the node centres)."""
     grid_cfg, tcfg = load_test_setup(CFG, "srt")

@@ -1,4 +1,4 @@
-"""Measurement spheres (physics.md §6.3): lens volume, porosity, stress, coordination."""
+"""Measurement spheres (docs/model.md §6.3): lens volume, porosity, stress, coordination."""
 from functools import partial
 
 import jax
@@ -33,7 +33,7 @@ def ball_volume(r):
 
 
 def cap_sum_lens(r1, r2, d):
-    """physics.md §6.3 form: (pi/3)[2R1^2(R1-d1) - h^2 d1 + 2R2^2(R2-d2) - h^2 d2]."""
+    """docs/model.md §6.3 form: (pi/3)[2R1^2(R1-d1) - h^2 d1 + 2R2^2(R2-d2) - h^2 d2]."""
     d1 = (d**2 + r1**2 - r2**2) / (2 * d)
     d2 = (d**2 + r2**2 - r1**2) / (2 * d)
     h2 = r1**2 - d1**2
@@ -56,7 +56,7 @@ def grain_scene(x, r, group=GRAIN, interactions=None, params=None, **kw):
 def test_lens_volume_against_monte_carlo(r1, r2, d):
     """Partial overlaps against Monte Carlo in the smaller sphere's bounding cube (4e6
     points, seeded): tolerance 5 standard errors of the estimate. The closed form must also
-    equal the cap-sum form of physics.md to round-off (1e-12 relative)."""
+    equal the cap-sum form of docs/model.md to round-off (1e-12 relative)."""
     rng = np.random.default_rng(1)
     rs = min(r1, r2)
     cs = np.array([d, 0, 0]) if r2 <= r1 else np.zeros(3)
@@ -94,7 +94,7 @@ def test_lens_volume_limits():
 
 def test_porosity_single_ball_cut_inside_outside():
     """One ball per case, no contacts: V_mat = (1 - n) V_reg equals the analytic volume of
-    ball ∩ region (physics.md's cap-sum form, independent of the code's) to 1e-12."""
+    ball ∩ region (docs/model.md's cap-sum form, independent of the code's) to 1e-12."""
     rm, r = 0.048, 0.01
     vreg = ball_volume(rm)
     for dist, want in [(0.045, cap_sum_lens(r, rm, 0.045)), (0.02, ball_volume(r)), (0.07, 0.0)]:
@@ -290,7 +290,7 @@ def test_packing_compressive_and_vmap():
 # 6. vessel regions
 
 def test_vessel_regions_ag():
-    """AG vessel 120 x 120 x 240 mm: R_m = 48 mm, centres z = -48, 0, +48 mm (physics.md
+    """AG vessel 120 x 120 x 240 mm: R_m = 48 mm, centres z = -48, 0, +48 mm (docs/model.md
     §6.3); exact up to round-off (1e-15 m). lo >= hi is a ConfigError naming the field."""
     reg = vessel_regions(np.array([-0.06, -0.06, -0.12]), np.array([0.06, 0.06, 0.12]))
     np.testing.assert_allclose(np.asarray(reg.radius), 0.048, rtol=1e-14)

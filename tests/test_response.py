@@ -1,4 +1,4 @@
-"""Triaxial post-processing (physics.md §7): resilient modulus, dilation onset, gain factor.
+"""Triaxial post-processing (docs/model.md §7): resilient modulus, dilation onset, gain factor.
 
 Pure numpy, no JAX compilation. All curves are compression-positive, as the module expects.
 """
@@ -11,7 +11,7 @@ from jaxdem.measure.response import (cycle_branches, dilation_onset, gain_factor
                                      gain_factor_curve, resilient_modulus, to_zero_deviator)
 from jaxdem.validation import ConfigError
 
-MR_AG = 239e6  # AG dry, no grid target (physics.md §7), Pa
+MR_AG = 239e6  # AG dry, no grid target (docs/model.md §7), Pa
 
 
 def linear_unload(n=50, mr=MR_AG, s_peak=1.5e6, s_end=0.2e6, e_peak=0.01):
@@ -70,7 +70,7 @@ def test_full_fraction_is_end_record_even_with_undershoot():
 
 def quadratic_unload(k0=600e6, c=4e10, drop=1.2e6, s_peak=1.5e6, e_peak=0.01):
     """sigma_d drop D(u) = k0 u - c u^2 with u = recovered strain: tangent k0 - 2 c u falls along
-    the unload, i.e. stiffer at the start as DEM unloads are (physics.md §7)."""
+    the unload, i.e. stiffer at the start as DEM unloads are (docs/model.md §7)."""
     assert k0 * k0 - 4 * c * drop > 0  # the full drop is reached before the tangent vanishes
 
     def u_at(d):  # analytic inverse of D(u), smaller root

@@ -116,7 +116,7 @@ def test_hdf5_roundtrip_is_bit_exact_and_resume_continues(tmp_path):
 
 def test_walls_carry_the_linear_ball_facet_law_and_report_stress():
     """A ball pushed by a constant force onto a plane, and one onto the inside of a cylinder,
-    settles at delta = F / k_n with k_n = pi R E* (ball-facet deformability, physics.md §2);
+    settles at delta = F / k_n with k_n = pi R E* (ball-facet deformability, docs/model.md §2);
     the wall reports the force and its stress = force / wall area (tension positive)."""
     from jaxdem.bodies import cylinder_vessel
     r, f, emod = 5e-3, 20.0, 5e8

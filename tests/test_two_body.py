@@ -1,4 +1,4 @@
-"""Two-body dynamics against closed forms (physics.md §10.2-10.5)."""
+"""Two-body dynamics against closed forms (docs/model.md §10.2-10.5)."""
 import dataclasses
 
 import jax.numpy as jnp

@@ -1,5 +1,5 @@
 """Material vessels: the polyaxial cell (six planes) and the cylindrical cell (cylinder + two
-platens), and their wall-based stress and strain [physics.md §6.2, SRC ft.fis].
+platens), and their wall-based stress and strain [docs/model.md §6.2, SRC ft.fis].
 
 A vessel is an ordinary `Walls` whose layout is recognised from its static shapes:
 * box: six planes in `box_walls` order (x-lo, x-hi, y-lo, y-hi, z-lo, z-hi);
@@ -67,7 +67,7 @@ def _push(walls, k):
 def servo_state(walls):
     """Per servo direction: (pressure P_d (Pa, compression +), sum of wall contact normal
     stiffness (N/m), servo area A_d (m^2): 2 x one platen's area for a wall pair, the lateral
-    area for the cylinder [physics.md §6.2])."""
+    area for the cylinder [docs/model.md §6.2])."""
     L = vessel_lengths(walls)
     if vessel_kind(walls) == BOX:
         faces = jnp.stack([L[..., 1] * L[..., 2], L[..., 2] * L[..., 0], L[..., 0] * L[..., 1]], -1)

@@ -1,7 +1,7 @@
 r"""Bonded contacts inside the grid: linear parallel bond and beam, one incremental kernel.
 
 Both are finite-size elastic interfaces carrying a force and a moment, updated
-incrementally in the rotating contact frame (PFC linearpbond, [SRC/PROP] physics.md §3.2).
+incrementally in the rotating contact frame (PFC linearpbond, [SRC/PROP] docs/model.md §3.2).
 Per bond: axial stiffness K_n, shear stiffnesses K_s1, K_s2 along the two in-plane frame
 axes (t1, t2 = n x t1), twist K_t and bending K_b1, K_b2 about t1, t2:
 
@@ -24,7 +24,7 @@ Beam [PROP §4]: a b x h rectangle (b in the grid plane, h along the grid normal
 grid normal t1 K_b1 = E I_z/L (I_z = h b^3/12), about the in-plane axis t2 K_b2 = E I_y/L
 (I_y = b h^3/12), and the shear stiffness tied to bending, K_s = 12 E I/((1+Phi) L^3)
 (Timoshenko Phi = 12 E I/(kappa G A L^2)). With the contact point at mid-length this
-reproduces the end forces of a 12-dof Timoshenko beam element exactly (physics.md §4.2).
+reproduces the end forces of a 12-dof Timoshenko beam element exactly (docs/model.md §4.2).
 Strain energy: 1/2 (F_n^2/K_n + sum F_s,k^2/K_s,k + M_t^2/K_t + sum M_b,k^2/K_b,k).
 """
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Contact kinematics shared by every law.
 
-Conventions (physics.md): the normal n points from piece 1 to piece 2; gap
+Conventions (docs/model.md §0): the normal n points from piece 1 to piece 2; gap
 g = |x2 - x1| - R1 - R2 (overlap = -g); the contact point is the centre of the overlap,
 x_c = x1 + (R1 + g/2) n; the relative velocity is that of piece 2 with respect to piece 1
 at x_c. Laws return the force on piece 2 as F_n n + F_s with F_n compression-positive;

@@ -1,6 +1,6 @@
 r"""Hill contact model (grain-grain): Hertz + Mindlin-type shear + Coulomb slip + suction.
 
-Normal (surface) force, exact by the fistPkg two-grain test [DER, physics.md §1.2]:
+Normal (surface) force, exact by the fistPkg two-grain test [DER, docs/model.md §1.2]:
 
 .. math:: F^h = h_n \delta^{3/2},\quad h_n = \tfrac43 E^*\sqrt{R^*},\quad
           \frac1{E^*} = \frac{1-\nu_1^2}{E_1} + \frac{1-\nu_2^2}{E_2},\quad R^* = \frac{R_1R_2}{R_1+R_2}

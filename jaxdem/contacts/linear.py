@@ -1,6 +1,6 @@
 r"""Linear contact model (walls, grid-grain, unbonded grid-grid) with the PFC deformability method.
 
-[SRC, physics.md §2]
+[SRC, docs/model.md §2]
 
 .. math:: k_n = \frac{A E^*}{L},\quad A = \pi\bar r^2,\quad k_s = k_n/\kappa^*\ (0\ \text{if}\ \kappa^*=0)
 

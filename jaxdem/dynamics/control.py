@@ -1,5 +1,5 @@
 """Controls applied after every step of a vessel scene (`Scene.servo`): the wall servo and
-calming [physics.md §6.1-6.2; SRC ft.fis `_mvsActive, _mvsGainCompute, _mvsEnforceVlimit`].
+calming [docs/model.md §6.1-6.2; SRC ft.fis `_mvsActive, _mvsGainCompute, _mvsEnforceVlimit`].
 
 Servo, per direction d (a wall pair, or the cylinder wall):
     G_d = alpha A_d / (sum_k_n,d dt)      recomputed every `gain_every` steps
@@ -7,7 +7,7 @@ Servo, per direction d (a wall pair, or the cylinder wall):
 and each wall of the direction moves outward at v_d (P above target opens the vessel).
 A direction under strain control (the triaxial platens) instead moves its wall pair toward
 the target engineering strain eps_t (tension +) of its reference length L0, at most at the
-loading speed 1/2 rate L0 per wall [physics.md §7, SRC ct.fis `ctLoadingPhase`]:
+loading speed 1/2 rate L0 per wall [docs/model.md §7, SRC ct.fis `ctLoadingPhase`]:
     v_d = clip((L0 (1 + eps_t) - L) / (2 dt), -1/2 rate L0, +1/2 rate L0)
 so a stage lands on its target strain (no overshoot). A schedule of targets (the stages of a
 triaxial test) advances on the device: once every strain-controlled direction is within

@@ -1,7 +1,7 @@
 r"""Central-difference (leapfrog / velocity-Verlet) motion with PFC local or viscous damping.
 
 PFC cycle order: velocities and positions from the forces of the previous cycle, then the
-contact forces at the new positions. Local damping [SRC, physics.md §5.1], per body and per
+contact forces at the new positions. Local damping [SRC, docs/model.md §5.1], per body and per
 translational *and* rotational component k:
 
 .. math:: F^d_k = -\alpha\,|F_k|\,\mathrm{sign}(v_k)

@@ -123,7 +123,7 @@ def make_step(scene):
 def stability_status(scene, system, crossed):
     """(code, body): the first problem found after a step, or (OK, -1). While a vessel is
     calming (the overlap-removal phase of genesis) grains may be expelled through its walls:
-    that is expected, and the procedure deletes them afterwards [memo §2.5, physics.md §6.1]."""
+    that is expected, and the procedure deletes them afterwards [memo §2.5, docs/model.md §6.1]."""
     b = system.bodies
     if scene.servo:
         crossed = crossed & (system.control.calm_every == 0)
@@ -146,7 +146,7 @@ def stability_status(scene, system, crossed):
 
 
 def average_ratio(system):
-    """PFC's mechanical average ratio [PROP form, physics.md §6.1]: the mean unbalanced force
+    """PFC's mechanical average ratio [PROP form, docs/model.md §6.1]: the mean unbalanced force
     over the moving bodies divided by their mean contact + applied load. Bonded grids also
     carry moments, so moments enter both sums as forces at the body's radius (|M|/R)."""
     b = system.bodies

@@ -1,4 +1,4 @@
-"""Stable timestep from current masses and contact stiffnesses [SRC + PROP, physics.md §5.2].
+"""Stable timestep from current masses and contact stiffnesses [SRC + PROP, docs/model.md §5.2].
 
 Per body: dt_i = min(sqrt(m_i / sum k_tran), sqrt(I_i / sum k_rot)) with the tangent
 stiffnesses of the contacts acting on it (Hertz: 1.5 h_n delta^1/2 and k_s); dt =
@@ -37,7 +37,7 @@ def auto_timestep(policy, bodies, stiffness, wall_speed=0.0, skin=None):
 
 
 def scale_group_mass(system, group, factor):
-    """[PROP, physics.md §5.3] mass and rotational inertia of the bodies of `group` times
+    """[PROP, docs/model.md §5.3] mass and rotational inertia of the bodies of `group` times
     `factor` (the others keep theirs): density scaling of light bodies that would otherwise set
     the timestep (the grid balls), for quasi-static procedures only."""
     b = system.bodies

@@ -1,4 +1,4 @@
-"""Geogrid sets (memo §2.1, physics.md §3.6 and §4): parameters and the ball/bond generator."""
+"""Geogrid sets (memo §2.1, docs/model.md §3.6 and §4): parameters and the ball/bond generator."""
 from jaxdem.grid.config import (BEAM_BIAXIAL, BEAM_TRIAXIAL, KIND_NAMES, PB_BIAXIAL, GridSetConfig,
                                 load_grid_config)
 from jaxdem.grid.geometry import (BOND_BEAM, BOND_JOIN, BOND_JOIN_JOIN, BOND_KIND_NAMES,

@@ -1,4 +1,4 @@
-"""Grid-set parameters (memo Table 1, physics.md §9.2) and their TOML loader.
+"""Grid-set parameters (memo Table 1, docs/model.md §9.2) and their TOML loader.
 
 SI units throughout: lengths in m, density in kg/m3, moduli in Pa. The memo tables
 quote mm, MPa and GPa; the files in configs/grids/ are already converted.

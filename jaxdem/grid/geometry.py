@@ -1,6 +1,6 @@
 """Geogrid set generator (host side, numpy): ball sizes/positions and bond list.
 
-Implements memo Eqs. (1)-(6) for the biaxial parallel-bonded SS20 grid (physics.md §3.6)
+Implements memo Eqs. (1)-(6) for the biaxial parallel-bonded SS20 grid (docs/model.md §3.6)
 and the equal-overlap ball strings of the beamed SS20/TX160 grids (§4). SI units (m).
 
 Layout. Biaxial kinds: nodes at c + (i l_r, j l_r, k s_z), i < n_x, j < n_y, k < n_g,

@@ -1,6 +1,6 @@
 r"""Measurement spheres: average stress, porosity and coordination number inside regions.
 
-PFC-style "measure" regions [physics.md §6.3; SRC `ft.fis::_mvMakeMeasRegions, mv_mStress,
+PFC-style "measure" regions [docs/model.md §6.3; SRC `ft.fis::_mvMakeMeasRegions, mv_mStress,
 mv_mPoros`; PFC 6 measure doc, general_components/measure/measure_quantities.html]:
 
 * Stress, tension positive: :math:`\bar\sigma = -\frac1V \sum_c F^{(c)} \otimes L^{(c)}` over
@@ -81,7 +81,7 @@ def lens_volume(r1, r2, d):
     """Volume of the intersection of two spheres of radii r1, r2 at centre distance d
     (broadcasting): 0 for d >= r1 + r2, the smaller sphere for d <= |r1 - r2|, else
     pi (r1+r2-d)^2 (d^2 + 2d(r1+r2) - 3(r1-r2)^2) / (12 d). That form has no cancelling
-    differences near tangency, unlike the cap-sum form of physics.md §6.3 (same value)."""
+    differences near tangency, unlike the cap-sum form of docs/model.md §6.3 (same value)."""
     s = r1 + r2
     dr = r1 - r2
     contained = d <= jnp.abs(dr)      # includes d = 0
@@ -106,7 +106,7 @@ def _all_contacts(scene, system):
 
 
 def measure_regions(scene, system, regions: Regions, groups=None) -> RegionMeasure:
-    """Stress, porosity and coordination in each region (physics.md §6.3). Pure; jit with
+    """Stress, porosity and coordination in each region (docs/model.md §6.3). Pure; jit with
     `static_argnums=(0, 3)`; vmap over systems (and/or regions). groups: None (all bodies)
     or a tuple of group ids whose bodies (and the contacts between them) are counted."""
     b = system.bodies
@@ -161,7 +161,7 @@ def axial_radial(m: RegionMeasure, axis: int = 2):
 
 def average(m: RegionMeasure) -> RegionMeasure:
     """Mean over the regions (the material value of pdPkg: the average of the three spheres,
-    physics.md §6.3, MEMO fn. 17). Counts are averaged too (float): the pdPkg spheres
+    docs/model.md §6.3, MEMO fn. 17). Counts are averaged too (float): the pdPkg spheres
     overlap, so a sum would count shared contacts twice."""
     return RegionMeasure(jnp.mean(m.stress, -3), jnp.mean(m.porosity, -1),
                          jnp.mean(m.coordination, -1), jnp.mean(m.n_contacts, -1),

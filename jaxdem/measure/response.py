@@ -1,6 +1,6 @@
 r"""Post-processing of triaxial-test curves: resilient modulus, dilation onset, geogrid gain.
 
-Definitions follow physics.md §7 (triaxial test, resilient modulus, dilation) and the memo
+Definitions follow docs/model.md §7 (triaxial test, resilient modulus, dilation) and the memo
 figures cited there (Fig. 2 for M_R, Fig. 42 for dilation onset, Fig. 47 for the gain factor).
 
 Sign convention: every input and output here is COMPRESSION-POSITIVE (geomechanics):
@@ -9,7 +9,7 @@ Sign convention: every input and output here is COMPRESSION-POSITIVE (geomechani
 * volumetric strain ``eps_v > 0`` when it contracts,
 * deviator ``sigma_d = sigma_axial - sigma_radial > 0`` in compression.
 
-The simulator's wall strains and stresses (physics.md §7, §6.3) are TENSION-positive, so the
+The simulator's wall strains and stresses (docs/model.md §7, §6.3) are TENSION-positive, so the
 caller negates them before calling these functions. SI units: stresses and moduli in Pa,
 strains dimensionless, porosity a fraction in [0, 1).
 
@@ -149,7 +149,7 @@ def _linfit(x, y):
 
 
 def resilient_modulus(eps_a, sigma_d, fractions=(0.1, 0.25, 0.5, 1.0)) -> ResilientModulus:
-    """Resilient modulus of the UNLOAD branch of a load-unload cycle [physics.md §7, memo Fig. 2].
+    """Resilient modulus of the UNLOAD branch of a load-unload cycle [docs/model.md §7, memo Fig. 2].
 
     eps_a, sigma_d: axial strain and deviator (Pa), compression-positive, in time order; the
     first record is the peak (end of loading, see `cycle_branches`), the last the end of
@@ -163,7 +163,7 @@ def resilient_modulus(eps_a, sigma_d, fractions=(0.1, 0.25, 0.5, 1.0)) -> Resili
       from), so with 2 they are nan, marked unavailable;
     * by_fraction[f]: secant from the peak to the first point where sigma_d has dropped by
       f (sigma_d[0] - sigma_d[-1]), the crossing linearly interpolated between records so it is
-      not quantised by the sampling. physics.md §7 reports that DEM unloads are strongly
+      not quantised by the sampling. docs/model.md §7 reports that DEM unloads are strongly
       curved (stiffer at first), so M_R depends on f. f = 1 is the end record, i.e. exactly
       `secant` (even if noise dips below the end stress earlier). nan (marked unavailable)
       where the crossing has no strain change from the peak (infinite secant), and for
@@ -262,7 +262,7 @@ def _moving_average(y, window):
 
 
 def dilation_onset(eps_a, eps_v, window=5) -> DilationOnset:
-    """Dilation onset of the LOADING branch [physics.md §7, memo Fig. 42].
+    """Dilation onset of the LOADING branch [docs/model.md §7, memo Fig. 42].
 
     eps_a (strictly increasing) and eps_v in time order, compression-positive, so contraction
     raises eps_v and the onset is the maximum of eps_v(eps_a), where d eps_v / d eps_a = 0.
@@ -369,7 +369,7 @@ def _ratio(fg, fn, at):
 
 
 def gain_factor(porosity_grid, mr_grid, porosity_nogrid, mr_nogrid, at=None) -> GainFactor:
-    """Geogrid gain factor MR(grid)/MR(no grid) at EQUAL porosity [physics.md §7, memo Fig. 47].
+    """Geogrid gain factor MR(grid)/MR(no grid) at EQUAL porosity [docs/model.md §7, memo Fig. 47].
 
     Each set is (porosity, MR in Pa) points of equal length, >= 1. A set of >= 2 points is fitted
     MR = a + b n by least squares ('linear fit'); one point is a constant MR ('single point');

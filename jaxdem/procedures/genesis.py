@@ -1,5 +1,5 @@
 """Material genesis with grid embedment: boundary-contraction packing in a servo-controlled
-vessel, then finalization [memo §2.5, §3.1; physics.md §6.1-6.3].
+vessel, then finalization [memo §2.5, §3.1; docs/model.md §6.1-6.3].
 
 Phases (each a loop of compiled chunks; the host only tests the criterion between chunks):
   calm      friction 0, velocities zeroed every `calm_every` steps, walls fixed, until the
@@ -126,7 +126,7 @@ class PackingConfig:
     grid_density_scale [PROP]: grid-ball mass factor while the freed grid packs (the embed
     phase; finalize restores the real masses, which the material keeps; 1 = real masses).
     regions: the measurement spheres are sized from the 'nominal' vessel of the config
-    (physics.md §6.3: R_m = 48 mm for AG) or [PROP] from the 'current' specimen (the vessel
+    (docs/model.md §6.3: R_m = 48 mm for AG) or [PROP] from the 'current' specimen (the vessel
     as the walls now stand, the final one for the material). The AG vessel contracts from
     120 to ~105 mm, so nominal spheres reach to 5 mm of the walls; benchmarks/genesis_seeds.py
     compares the two."""
@@ -179,7 +179,7 @@ class MaterialConfig:
     grid_variant: Optional[str] = None
     precision: str = "float64"
     skin: float = 0.0                    # neighbor skin (m); 0: a tenth of the smallest grain
-    safety: float = 0.8                  # timestep safety factor [PROP, physics.md §5.2]
+    safety: float = 0.8                  # timestep safety factor [PROP, docs/model.md §5.2]
     source: str = ""                     # the TOML text the config came from
     base_dir: str = "."                  # where relative paths in it resolve
 
@@ -456,7 +456,7 @@ def _free_grid(s):
 
 
 def _scaled_grid(s, factor):
-    """Grid masses x factor while the free grid packs (physics.md §5.3); 1 leaves s as is."""
+    """Grid masses x factor while the free grid packs (docs/model.md §5.3); 1 leaves s as is."""
     return s if factor == 1.0 else scale_group_mass(s, GRID, factor)
 
 

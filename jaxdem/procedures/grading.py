@@ -1,6 +1,6 @@
 """Grain size distributions (gradings) for material genesis, host side (numpy).
 
-Source: physics.md §6.1 step 2 (memo §2.5) and §9.5-9.6. PFC `ball distribute` takes a
+Source: docs/model.md §6.1 step 2 (memo §2.5) and §9.5-9.6. PFC `ball distribute` takes a
 list of bins (D_lo, D_hi, φ): within bin k the diameter is uniformly distributed on
 [D_lo, D_hi] ("uniform" size distribution, T_SD = 0) and φ_k is the fraction of the
 *solid volume* that bin k holds; every diameter is multiplied by D_mult.
@@ -25,7 +25,7 @@ from jaxdem import validation as V
 KINDS = ("uniform", "binned")
 FRACTION_TOL = 1e-6        # Σφ_k must equal 1 within this
 
-# fistPkg MatGen-Class5 `mpParams-C5b_Hill.p3dat` bins (m, m, volume fraction) [physics.md §9.6]
+# fistPkg MatGen-Class5 `mpParams-C5b_Hill.p3dat` bins (m, m, volume fraction) [docs/model.md §9.6]
 C5Q_PROXY_BINS = (
     (0.019, 0.023, 0.07),
     (0.0165, 0.019, 0.10),

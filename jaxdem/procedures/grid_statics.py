@@ -1,4 +1,5 @@
-"""The grid calibration tests (SRT, MAT, ASM) as linear static problems (jaxdem/statics.py).
+"""The grid calibration tests (SRT, MAT, ASM) as static problems (jaxdem/statics.py), linear
+or geometrically non-linear.
 
 The dynamic tests (procedures/grid_tests.py) are quasi-static: each value they read is a
 function of a static equilibrium. Here the same clamps, gauge lengths and loaded balls
@@ -16,8 +17,13 @@ named parameters, chained through Eq. (6) by jax.
   effective_modulus_Pa = k L / (D_n W), force_at_1pct_N.
 * ASM: asm_force per rib on the loaded balls, boundary clamped: rotation_deg =
   atan(dy / r) of the ball on the +x rib, stiffness_Nm_per_deg = M / theta. The linear
-  problem has k_t independent of the force; the dynamic test's stress stiffening at 20, 40 N
-  needs the non-linear solve (not here).
+  problem has k_t independent of the force; the dynamic test's stress stiffening (+2 % at
+  5.9 N, +35 % at 40 N) is in the non-linear solve.
+
+nonlinear=True solves the same clamps and loads with statics.solve_nonlinear_static (the
+bond kernel's full kinematics, Newton-Krylov, load_steps, substeps; implicit gradients by
+custom_root), with the same outputs. Its tolerance (default statics.DEFAULT_NL_TOL) is on
+|R| / |b|, b the linear right-hand side.
 """
 from __future__ import annotations
 
@@ -38,16 +44,26 @@ OUTPUTS = {"srt": ("force_at_1pct_N", "stiffness_N_per_m"),
 
 
 class StaticGridTest:
-    """One calibration test of one grid as a linear static problem (host-side set-up).
+    """One calibration test of one grid as a static problem (host-side set-up).
 
     `self(values)` -> dict of the test's outputs (jax scalars) plus `residual` and
-    `converged` of the CG solve; pure in `values` (jit, grad). `values0`: the config's
-    parameters. tol: CG relative tolerance (statics.DEFAULT_TOL)."""
+    `converged` of the solve; pure in `values` (jit, grad). `values0`: the config's
+    parameters. tol: the solver's relative tolerance (None: statics.DEFAULT_TOL for CG,
+    statics.DEFAULT_NL_TOL for Newton). nonlinear: the geometrically non-linear solve
+    (statics.solve_nonlinear_static) with load_steps and substeps; False: the linear one."""
 
-    def __init__(self, grid, test, tcfg=None, tol=S.DEFAULT_TOL, maxiter=None, dtype=jnp.float64):
+    def __init__(self, grid, test, tcfg=None, tol=None, maxiter=None, dtype=jnp.float64,
+                 nonlinear=False, load_steps=1, substeps=S.DEFAULT_SUBSTEPS):
         V.check_choice("test", test, GT.TESTS)
         tcfg = GT.GridTestConfig() if tcfg is None else tcfg
+        if tol is None:
+            tol = S.DEFAULT_NL_TOL if nonlinear else S.DEFAULT_TOL
+        if int(load_steps) < 1 or int(substeps) < 1:
+            raise V.ConfigError(f"load_steps and substeps must be >= 1; got {load_steps}, "
+                                f"{substeps}")
         self.grid, self.test, self.tcfg, self.tol, self.maxiter = grid, test, tcfg, tol, maxiter
+        self.nonlinear = bool(nonlinear)
+        self.load_steps, self.substeps = int(load_steps), int(substeps)
         self.dtype = dtype
         n = grid.n_balls
         fixed = np.zeros((n, 6), bool)
@@ -86,6 +102,10 @@ class StaticGridTest:
         return self.system.replace(bond_params=(p,))
 
     def solve(self, values):
+        if self.nonlinear:
+            return S.solve_nonlinear_static(self.scene, self.system_for(values), self.free,
+                                            self.prescribed, None, self.tol, self.load_steps,
+                                            self.substeps, maxiter=self.maxiter)
         return S.solve_linear_static(self.scene, self.system_for(values), self.free,
                                      self.prescribed, None, self.tol, self.maxiter)
 
@@ -106,8 +126,13 @@ class StaticGridTest:
         return self.outputs(self.solve(values))
 
     def iterations(self, values=None):
-        """CG iterations of this solve (statics.cg_iterations)."""
+        """Linear: (CG iterations, recursive relative residual) of this solve
+        (statics.cg_iterations). Non-linear: (Newton iterations over all load steps, BiCGSTAB
+        iterations over all Newton steps)."""
         values = self.values0 if values is None else values
+        if self.nonlinear:
+            sol = jax.jit(self.solve)(values)
+            return int(sol.iterations), int(sol.krylov_iterations)
         k, r = jax.jit(lambda v: S.cg_iterations(self.scene, self.system_for(v), self.free,
                                                  self.prescribed, None, self.tol,
                                                  self.maxiter))(values)
@@ -118,18 +143,21 @@ class StaticGridTest:
         return jax.jit(jax.value_and_grad(lambda v: self(v)[output]))
 
 
-def static_grid_test(path, test, **overrides):
+def static_grid_test(path, test, nonlinear=False, load_steps=1, substeps=S.DEFAULT_SUBSTEPS,
+                     **overrides):
     """The static counterpart of grid_tests.run_grid_test: the test's outputs (floats) at the
-    config's parameters, the CG residual and the solve time (compilation excluded: the
-    second call's time, `solve_time_s`, and the first's, `first_call_s`). Raises
-    statics.StaticConvergenceError when the solve misses its tolerance."""
+    config's parameters, the solver's residual and the solve time (compilation excluded: the
+    second call's time, `solve_time_s`, and the first's, `first_call_s`). nonlinear,
+    load_steps, substeps: as StaticGridTest; overrides: GridTestConfig fields (asm_force=...).
+    Raises statics.StaticConvergenceError when the solve misses its tolerance."""
     import dataclasses
     grid_cfg, tcfg = GT.load_test_setup(path, test)
     if overrides:
         tcfg = dataclasses.replace(tcfg, **overrides)
     if not jax.config.jax_enable_x64:
         jax.config.update("jax_enable_x64", True)
-    st = StaticGridTest(generate_grid_set(grid_cfg), test, tcfg)
+    st = StaticGridTest(generate_grid_set(grid_cfg), test, tcfg, nonlinear=nonlinear,
+                        load_steps=load_steps, substeps=substeps)
     fn = jax.jit(st)
     t0 = time.perf_counter()
     out = jax.block_until_ready(fn(st.values0))
@@ -137,10 +165,13 @@ def static_grid_test(path, test, **overrides):
     out = jax.block_until_ready(fn(st.values0))
     t2 = time.perf_counter()
     if not bool(out["converged"]):
-        raise S.StaticConvergenceError(f"{test}: static CG residual {float(out['residual']):.3g} "
-                                       f"above {S.CHECK_FACTOR:g} x tol {st.tol:g}")
+        kind = "non-linear" if nonlinear else "CG"
+        raise S.StaticConvergenceError(f"{test}: static {kind} residual "
+                                       f"{float(out['residual']):.3g} above the tolerance "
+                                       f"(tol {st.tol:g})")
     res = {k: float(v) for k, v in out.items() if k != "converged"}
     res.update(st.info, test=test, config=str(path), n_balls=st.grid.n_balls,
                n_bonds=st.grid.n_bonds, n_free=int(len(st.free)), tol=st.tol,
+               nonlinear=bool(nonlinear),
                first_call_s=t1 - t0, solve_time_s=t2 - t1)
     return res

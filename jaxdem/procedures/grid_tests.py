@@ -1,4 +1,4 @@
-"""Grid calibration tests (memo §2.2-2.4, physics.md §8): SRT, ASM and MAT on the grid alone.
+"""Grid calibration tests (memo §2.2-2.4, docs/model.md §8): SRT, ASM and MAT on the grid alone.
 
 Each builds a grid-only scene: the grid's bonds (parallel bond or beam) are the only
 interaction, so no grain, wall or unbonded-contact kernel is traced. The grid parameters
@@ -56,7 +56,7 @@ class GridTestConfig:
     max_strain: SRT/MAT extension reached (the memo reads the force at 1 %);
     asm_force: F per loaded rib (N); asm_radius: target radius of the loaded balls (m);
     equilibrium: average-ratio limit for ASM; beam_length: 'centre' (centre distance) or
-    'radii' (R1 + R2) [PROP, physics.md §4]; samples: points on the recorded curve.
+    'radii' (R1 + R2) [PROP, docs/model.md §4]; samples: points on the recorded curve.
     """
     velocity: float = 0.1
     max_strain: float = 0.012

@@ -2,7 +2,7 @@
 
 * ``box_for_porosity``, ``random_sequential``: non-overlapping random sequential addition.
 * ``VesselShape``, ``grain_cloud``, ``check_inside``: the overlapping grain cloud of PFC
-  `ball distribute` [physics.md §6.1 step 2, memo §2.5]. The cloud porosity ignores
+  `ball distribute` [docs/model.md §6.1 step 2, memo §2.5]. The cloud porosity ignores
   overlaps, n_c = (V_v − V_g)/V_v; grains may overlap each other but lie fully inside
   the vessel and (with a grid) outside the grid exclusion region. SI units (m, m³).
 """
@@ -65,7 +65,7 @@ def random_sequential(diameters, lo, hi, rng, max_tries=2000):
 
 
 # ---------------------------------------------------------------------------
-# overlapping grain cloud (PFC `ball distribute`) [physics.md §6.1 step 2]
+# overlapping grain cloud (PFC `ball distribute`) [docs/model.md §6.1 step 2]
 
 VESSEL_KINDS = ("box", "cylinder")
 
@@ -177,7 +177,7 @@ class VesselShape:
 
 def grain_cloud(grading, vessel, porosity, rng, exclusion=None, mode="drop", max_tries=1000,
                 exclusion_volume=None):
-    """Overlapping grain cloud (PFC `ball distribute`) [physics.md §6.1 step 2].
+    """Overlapping grain cloud (PFC `ball distribute`) [docs/model.md §6.1 step 2].
 
     grading: ``Grading``; vessel: ``VesselShape``; porosity: cloud porosity n_c in (0, 1),
     n_c = (V_v − V_g)/V_v with V_v the vessel volume and overlaps ignored, so the solid
@@ -278,7 +278,7 @@ def check_inside(grid_bounds_lo, grid_bounds_hi, vessel):
 
 
 def grid_exclusion_volume(grid, vessel) -> float:
-    """Volume [m³] of a grid set's exclusion region inside the vessel [physics.md §6.1 step 2].
+    """Volume [m³] of a grid set's exclusion region inside the vessel [docs/model.md §6.1 step 2].
 
     n_g slabs of thickness D_n, over the footprint rectangle (C_e = 0) or the vessel's
     cross-section (C_e = 1); overlaps between slabs are ignored (s_z >= D_n).

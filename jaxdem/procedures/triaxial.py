@@ -1,5 +1,5 @@
 """Triaxial test of a genesis material: wetting, seating, strain-controlled load-unload stages
-[physics.md §7; SRC ct.fis `ctSeatingPhase, ctLoadingPhase, _ctPerformStage`; memo §3].
+[docs/model.md §7; SRC ct.fis `ctSeatingPhase, ctLoadingPhase, _ctPerformStage`; memo §3].
 
 Procedure, per specimen (a batch of specimens runs as one vmapped program):
 1. wet (only if the suction psi > 0): every grain pair within the gap g_m becomes a wet
@@ -15,8 +15,8 @@ an ensemble over them is one compiled program. Wall-based quantities come from t
 (current areas and lengths); measurement-based ones from the three spheres of the material
 (stress: Love formula; strain: least-squares displacement gradient of the grains whose
 centre lay in the sphere at the start of loading [PROP: equal to the integrated symmetric
-velocity gradient of physics.md §6.3 to first order in strain, i.e. within 1 % at 1 %]).
-Records are tension positive (as physics.md); the response analysis and the summary use
+velocity gradient of docs/model.md §6.3 to first order in strain, i.e. within 1 % at 1 %]).
+Records are tension positive (as docs/model.md §0); the response analysis and the summary use
 compression-positive strains and stresses (geomechanics convention).
 """
 from __future__ import annotations
@@ -59,7 +59,7 @@ class TriaxialError(ConvergenceError):
 
 @dataclasses.dataclass(frozen=True)
 class TestConfig:
-    """The test of physics.md §7 (SI). confinement P_c (Pa); suction psi (Pa, 0 = dry) on the
+    """The test of docs/model.md §7 (SI). confinement P_c (Pa); suction psi (Pa, 0 = dry) on the
     pairs within wet_gap g_m (m) at the start; strain_rate (1/s): each platen moves at
     1/2 rate H0; cycle_strain c and stages (multipliers of c, negative = compression; the
     default (-1, 1) is one load-unload cycle); tol_pressure eps_P and seat_aratio end the
@@ -193,7 +193,7 @@ def _seat(s, pc, rate, factor):
 
 
 def _zero_strains(s):
-    """Reference lengths = the current ones (physics.md §7: strains zeroed before loading)."""
+    """Reference lengths = the current ones (docs/model.md §7: strains zeroed before loading)."""
     c = s.control
     return s.replace(control=c.replace(length0=direction_lengths(s.walls).astype(c.length0.dtype)))
 
@@ -231,7 +231,7 @@ def record_stage(s):
 
 def wall_response(s):
     """Wall-based (sigma_a, sigma_r, sigma_d, eps_a, eps_r, eps_v), tension positive
-    (physics.md §7: eps_v = eps_a + 2 eps_r)."""
+    (docs/model.md §7: eps_v = eps_a + 2 eps_r)."""
     sa, sr, _, sd = stress_invariants(wall_stress(s.walls))
     eps = control_strain(s)
     eps_a = eps[axial_direction(s.walls)]
