@@ -112,23 +112,16 @@ class DynamicGridTest:
         fixed = np.zeros((n, 6), bool)
         presc = np.zeros((n, 6))
         applied = None
+        bc = GT.test_boundary(grid, test, tcfg)
+        self.info = bc["info"]
         if test in ("srt", "mat"):
-            if test == "srt":
-                held, moving, gauge = GT.srt_setup(grid)
-                self.info = dict(gauge_length_m=gauge)
-            else:
-                held, moving, gauge, width = GT.mat_setup(grid)
-                self.info = dict(clamp_distance_m=gauge, effective_width_m=width)
+            moving, gauge = bc["moving"], bc["gauge"]
             fixed, presc = GT._moving(moving, velocity)
-            fixed[held] = True
             self.moving, self.gauge = np.flatnonzero(moving), gauge
         else:
-            a = GT.asm_setup(grid, tcfg.asm_radius, tcfg.asm_force)
-            fixed[a["clamp"]] = True
-            applied = a["applied"]
-            self.asm = a
-            self.info = dict(force_N=tcfg.asm_force, n_ribs=int(len(a["loaded"])),
-                             radius_m=a["r"], moment_Nm=a["moment"])
+            self.asm = bc["asm"]
+            applied = self.asm["applied"]
+        fixed[bc["held"]] = True
         scene, system = GT.grid_system(grid, fixed, presc, applied,
                                        length_mode=tcfg.beam_length, dtype=dtype)
         self.scene = dataclasses.replace(scene, timestep=TimestepPolicy("fixed"),

@@ -69,25 +69,19 @@ class StaticGridTest:
         fixed = np.zeros((n, 6), bool)
         prescribed = np.zeros((n, 6))
         applied = None
+        bc = GT.test_boundary(grid, test, tcfg)
+        self.info = bc["info"]
+        fixed[bc["held"]] = True
         if test in ("srt", "mat"):
-            if test == "srt":
-                held, moving, gauge = GT.srt_setup(grid)
-                self.info = dict(gauge_length_m=gauge)
-            else:
-                held, moving, gauge, width = GT.mat_setup(grid)
-                self.info = dict(clamp_distance_m=gauge, effective_width_m=width)
-            fixed[held | moving] = True
+            moving, gauge = bc["moving"], bc["gauge"]
+            fixed[moving] = True
             self.delta = 0.01 * gauge                    # the extension at 1 %
             prescribed[moving, 0] = self.delta
             self.moving = np.flatnonzero(moving)
             self.gauge = gauge
         else:
-            a = GT.asm_setup(grid, tcfg.asm_radius, tcfg.asm_force)
-            fixed[a["clamp"]] = True
-            applied = a["applied"]
-            self.asm = a
-            self.info = dict(force_N=tcfg.asm_force, n_ribs=int(len(a["loaded"])),
-                             radius_m=a["r"], moment_Nm=a["moment"])
+            self.asm = bc["asm"]
+            applied = self.asm["applied"]
         # velocity 0: the static problem takes the prescribed displacement separately
         self.scene, self.system = GT.grid_system(grid, fixed, np.zeros((n, 6)), applied,
                                                  length_mode=tcfg.beam_length, dtype=dtype)

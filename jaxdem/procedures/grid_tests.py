@@ -346,6 +346,25 @@ def asm_setup(grid: GridSet, radius, f_mag):
                 right=int(right), r=float(dist[right]), moment=float(f_mag * np.sum(arms)))
 
 
+def test_boundary(grid: GridSet, test, tcfg: GridTestConfig):
+    """The clamps and loads of one test, shared by the static and the differentiable dynamic
+    forms (grid_statics, grid_dynamic): dict(held (M,) mask of held balls, moving (M,) mask
+    of the pulled clamp or None, gauge (m) or None, asm (asm_setup's dict) or None, info:
+    the test's geometry as the summaries report it)."""
+    if test in ("srt", "mat"):
+        if test == "srt":
+            held, moving, gauge = srt_setup(grid)
+            info = dict(gauge_length_m=gauge)
+        else:
+            held, moving, gauge, width = mat_setup(grid)
+            info = dict(clamp_distance_m=gauge, effective_width_m=width)
+        return dict(held=held, moving=moving, gauge=gauge, asm=None, info=info)
+    a = asm_setup(grid, tcfg.asm_radius, tcfg.asm_force)
+    return dict(held=a["clamp"], moving=None, gauge=None, asm=a,
+                info=dict(force_N=tcfg.asm_force, n_ribs=int(len(a["loaded"])),
+                          radius_m=a["r"], moment_Nm=a["moment"]))
+
+
 def asm(grid: GridSet, tcfg: GridTestConfig, dtype=jnp.float64, force=None):
     f_mag = tcfg.asm_force if force is None else force
     x = grid.position
