@@ -154,6 +154,7 @@ def cost(repeats, log, cases=(("srt", GRIDS), ("asm", ("ss20_beam",))), cache=No
                 t_grad, (val, grad) = _best(st.value_and_grad(KEY[test]), (st.values0,), repeats)
                 row[kind] = dict(solve=t_solve, grad=t_grad, value=float(val),
                                  gradient={k: float(v) for k, v in grad.items()})
+            row["repeats"] = repeats
             out.append(_cached(cache, f"cost:{test}:{name}", lambda: row))
             log(f"cost {test} {name}: linear {row['linear']['grad'] / row['linear']['solve']:.2f}x "
                 f"non-linear {row['nonlinear']['grad'] / row['nonlinear']['solve']:.2f}x "
@@ -162,7 +163,7 @@ def cost(repeats, log, cases=(("srt", GRIDS), ("asm", ("ss20_beam",))), cache=No
     return out
 
 
-def static_fd(cost_rows, log, name="ss20_pb", test="asm", rel=1e-4):
+def static_fd(cost_rows, log, name="ss20_beam", test="asm", rel=1e-4):
     """Non-linear implicit gradient against central differences of the same static model;
     error on the log-sensitivity scale (as tests/test_statics.py)."""
     row = next(r for r in cost_rows if r["name"] == name and r["test"] == test)
@@ -304,8 +305,12 @@ def nonlinear_section(rows_lin, repeats, quick=False, cache=None, parts=None):
                      f"{o['nonlinear'] * sc:.6g} | {100 * (o['nonlinear'] / o['dynamic'] - 1):+.3f} % | "
                      f"{_fmt(o['newton'], 'd')} | {_fmt(o['krylov'], 'd')} | "
                      f"{_fmt(o['residual'], '.1e')} | {_fmt(o['t_first'])} |")
+    reps = sorted({r.get("repeats", repeats) for r in cr}) or [repeats]
     lines += ["", f"Value and gradient wrt every named parameter, as a ratio to one solve of the "
-              f"same kind (best of {repeats} warm calls each).", "",
+              f"same kind (best of {'/'.join(map(str, reps))} warm calls each). The two are separately "
+              "compiled programs: the timed solve returns every output of the test and the "
+              "solve's diagnostics, the value-and-gradient program one output, so a ratio "
+              "below 1 is possible.", "",
               "| test | grid | linear solve (s) | linear value+grad / solve | non-linear solve (s) | "
               "non-linear value+grad / solve |", "|---|---|---:|---:|---:|---:|"]
     for r in cr:
@@ -315,7 +320,7 @@ def nonlinear_section(rows_lin, repeats, quick=False, cache=None, parts=None):
                      f"{nl['grad'] / nl['solve']:.2f} |")
     sfd = {} if quick or not cr else part("static_fd", lambda: static_fd(cr, log), {})
     if sfd:
-        lines += ["", "Non-linear ASM (ss20_pb, 5.9 N) implicit gradient against central "
+        lines += ["", "Non-linear ASM (ss20_beam, 5.9 N) implicit gradient against central "
                   "differences of the same static model (step 1e-4 p, tolerance 1e-12); error "
                   "|g - fd| / max(|fd|, |k_t| / p).", "",
                   "| parameter | implicit | central difference | error |", "|---|---:|---:|---:|"]
