@@ -1,5 +1,5 @@
 """Derivatives of the resilient modulus of a triaxial specimen with respect to grain
-properties, through the differentiable dynamic path [physics.md §7].
+properties, through the differentiable dynamic path [docs/model.md §7].
 
 A pre-made specimen (a genesis material, seated at the confinement with the forward
 pipeline) is copied into a scene made for differentiation:
