@@ -1,4 +1,5 @@
 """Shared pieces of the benchmark scripts."""
+import json
 import os
 import time
 
@@ -23,6 +24,35 @@ def write_report(name, lines):
     with open(os.path.join(RESULTS, name), "w") as fh:
         fh.write("\n".join(lines) + "\n")
     print("\n".join(lines))
+
+
+def read_cached(cache, key):
+    """The JSON value kept under key in the file `cache` (see cached), or None."""
+    if cache and os.path.exists(cache):
+        with open(cache) as fh:
+            return json.load(fh).get(key)
+    return None
+
+
+def cached(cache, key, compute):
+    """compute() once: its JSON result is kept in the file `cache` (None: no file) under key,
+    so a part measured by an earlier (or parallel) run of a script is reused. The file is
+    re-read before writing so that parallel runs add to it rather than overwrite it."""
+    hit = read_cached(cache, key)
+    if hit is not None:
+        return hit
+    out = compute()
+    if cache:
+        data = {}
+        if os.path.exists(cache):
+            with open(cache) as fh:
+                data = json.load(fh)
+        data[key] = out
+        tmp = cache + ".tmp"
+        with open(tmp, "w") as fh:
+            json.dump(data, fh, default=lambda o: o.tolist() if hasattr(o, "tolist") else float(o))
+        os.replace(tmp, cache)
+    return out
 
 
 def run_header(meta):

@@ -8,7 +8,8 @@ differences, and the cost and memory of a gradient.
    of the pull's quasi-static velocity for SRT/MAT, zeta = ASM_ZETA for ASM, fixed dt, one
    pure scan) at the configs' loading: SRT and ASM on the three shipped grids, MAT on
    ss20_beam (--full: on all three).
-2. Gradients through the whole test against central differences (step 1e-5 of each value,
+2. Gradients through the whole test against central differences (--full adds the ASM of
+   ss20_pb) (step 1e-5 of each value,
    float64) and their cost as a ratio to one forward evaluation of the same path (warm,
    compiled ahead): reverse mode with nested checkpointing and forward mode (one tangent
    per parameter, vmapped); the temporary memory of the compiled reverse pass (XLA memory
@@ -16,9 +17,12 @@ differences, and the cost and memory of a gradient.
    System carried (rollout's default), and of forward mode.
 3. Local damping's derivative: forward mode through the full SRT with the driver's damping
    against central differences.
---quick: SRT only, on ss20_beam and ss20_pb. Writes benchmarks/results/grid_dynamic.md.
+--quick: SRT only, on ss20_beam and ss20_pb. --cache FILE: each measured row is kept in a
+JSON file and a row found there is not remeasured (a run cut short goes on where it stopped).
+Writes benchmarks/results/grid_dynamic.md.
 """
 import argparse
+import json
 import os
 import sys
 import time
@@ -30,7 +34,7 @@ jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from bench_common import ROOT, run_header, run_meta, write_report  # noqa: E402
+from bench_common import ROOT, cached as cached_row, run_header, run_meta, write_report  # noqa: E402
 from jaxdem.grid import generate_grid_set  # noqa: E402
 from jaxdem.procedures import grid_dynamic as GD  # noqa: E402
 from jaxdem.procedures import grid_statics as GS  # noqa: E402
@@ -137,12 +141,15 @@ def local_divergence(name="ss20_beam"):
                 scale=float(val) / float(v0["young"]))
 
 
-def report(args, t0, load0, agree, grads, local):
+def report(args, t0, load0, agree, grads, local, reused=()):
     lines = ["# Differentiable dynamic grid tests: agreement, gradients, cost", "",
              run_header(run_meta(t0, load0)), "",
              f"`python benchmarks/grid_dynamic.py{' --quick' if args.quick else ''}"
              f"{' --full' if args.full else ''}`, float64, in one process, on CPU shared with "
-             "other jobs (timings are wall-clock under that load).", ""]
+             "other jobs (timings are wall-clock under that load)."
+             + (f" Rows kept from an earlier run of this script (--cache, its own load and "
+                f"commit): {', '.join(reused)}; the header's time and load are this run's."
+                if reused else ""), ""]
     if agree:
         lines += ["## Agreement with the driver", "",
                   "Driver: grid_tests.run_grid_test (local damping alpha 0.7, automatic dt, "
@@ -214,7 +221,8 @@ def report(args, t0, load0, agree, grads, local):
                   "mode against central differences; a force proportional to E has "
                   f"dF/dE = F / E = {local['scale']:.4g} N/Pa.", "",
                   f"- F(1 %) = {local['value']:.6g} N; forward mode {local['jvp']:.4g}; central "
-                  + "; ".join(f"difference (step {k:g} E) {v:.4g}" for k, v in local["fd"].items())]
+                  + "; ".join(f"difference (step {float(k):g} E) {v:.4g}"
+                              for k, v in local["fd"].items())]
     return lines
 
 
@@ -222,6 +230,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--full", action="store_true")
+    ap.add_argument("--cache", help="JSON file of measured rows, reused where present")
     args = ap.parse_args()
     t0, load0 = time.perf_counter(), "%.1f" % os.getloadavg()[0]
     if args.quick:
@@ -232,19 +241,33 @@ def main():
             [(g, "mat") for g in (GRIDS if args.full else ("ss20_beam",))]
         # MAT at 1 m/s (the loading complete, a tenth of the 67,000 steps at 0.1 m/s)
         grad_cases = [("ss20_beam", "srt"), ("ss20_pb", "srt"), ("ss20_beam", "asm"),
-                      ("ss20_beam", "mat", 1.0)]
+                      ("ss20_beam", "mat", 1.0), ("ss20_pb", "mat", 1.0)]
+        if args.full:
+            # ~65 min on a quiet 2-core CPU: 27,000 steps of 3,101 balls, each way
+            grad_cases.append(("ss20_pb", "asm"))
     agree, grads, local = [], [], None
+    # rows kept in the cache by earlier runs, named with the commit they were measured at
+    stamps = {}
+    if args.cache and os.path.exists(args.cache):
+        with open(args.cache) as fh:
+            stamps = {k: v.get("measured_at", "an earlier commit") for k, v in json.load(fh).items()}
+    reused = [f"{k} ({v})" for k, v in stamps.items()]
+    stamp = run_meta(t0, load0)["git_head"]
+
+    def cached(cache, key, compute):
+        return cached_row(cache, key, lambda: dict(compute(), measured_at=stamp))
     for name, test in agree_cases:
-        agree.append(agreement(name, test))
+        agree.append(cached(args.cache, f"agree:{name}:{test}", lambda: agreement(name, test)))
         print(agree[-1], flush=True)
-        write_report("grid_dynamic.md", report(args, t0, load0, agree, grads, local))
+        write_report("grid_dynamic.md", report(args, t0, load0, agree, grads, local, reused))
     for name, test, *vel in grad_cases:
-        grads.append(gradient(name, test, KEY[test], *vel))
+        grads.append(cached(args.cache, f"grad:{name}:{test}:{vel}",
+                            lambda: gradient(name, test, KEY[test], *vel)))
         print(grads[-1], flush=True)
-        write_report("grid_dynamic.md", report(args, t0, load0, agree, grads, local))
-    local = local_divergence()
+        write_report("grid_dynamic.md", report(args, t0, load0, agree, grads, local, reused))
+    local = cached(args.cache, "local:ss20_beam", local_divergence)
     print(local, flush=True)
-    write_report("grid_dynamic.md", report(args, t0, load0, agree, grads, local))
+    write_report("grid_dynamic.md", report(args, t0, load0, agree, grads, local, reused))
 
 
 if __name__ == "__main__":

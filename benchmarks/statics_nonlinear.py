@@ -20,7 +20,7 @@ import time
 import jax
 import jax.numpy as jnp
 
-from bench_common import ROOT
+from bench_common import ROOT, cached as _cached, read_cached as _read
 from jaxdem import statics as S
 from jaxdem.grid import generate_grid_set
 from jaxdem.procedures import grid_statics as GS
@@ -106,12 +106,6 @@ def _fmt(t, spec=".3g"):
     return "-" if t is None else format(t, spec)
 
 
-def _read(cache, key):
-    if cache and os.path.exists(cache):
-        with open(cache) as fh:
-            return json.load(fh).get(key)
-    return None
-
 
 def srt_mat(rows_lin, log):
     out = []
@@ -191,7 +185,7 @@ def _dynamic(name, test, values):
 def dynamic_fd(cost_rows, log, cases=(("srt", None), ("asm", ("emod", "pb_rad_mid"))),
                name="ss20_pb", rel=0.01, cache=None):
     """The static implicit gradients (linear and non-linear) against central differences of
-    the dynamic driver at a 1 % parameter step (grid regenerated with the changed value)."""
+    the dynamic driver at a parameter step `rel` (grid regenerated with the changed value)."""
     out = []
     for test, params in cases:
         row = next(r for r in cost_rows if r["name"] == name and r["test"] == test)
@@ -208,38 +202,74 @@ def dynamic_fd(cost_rows, log, cases=(("srt", None), ("asm", ("emod", "pb_rad_mi
                             linear=row["linear"]["gradient"][k],
                             nonlinear=row["nonlinear"]["gradient"][k],
                             t=time.perf_counter() - t)
-            out.append(_cached(cache, f"dfd:{test}:{name}:{k}", measure))
+            key = f"dfd:{test}:{name}:{k}" + ("" if rel == 0.01 else f":{rel:g}")
+            out.append(dict(_cached(cache, key, measure), rel=rel))
             o = out[-1]
-            log(f"dynamic fd {test} {name} {k}: fd {o['fd']:.6g} non-linear {o['nonlinear']:.6g} "
+            log(f"dynamic fd ({rel:g}) {test} {name} {k}: fd {o['fd']:.6g} non-linear {o['nonlinear']:.6g} "
                 f"({100 * (o['nonlinear'] / o['fd'] - 1):+.3f} %) linear {o['linear']:.6g} "
                 f"({100 * (o['linear'] / o['fd'] - 1):+.3f} %), {o['t']:.0f} s")
             free_compiled_if_crowded()
     return out
 
 
-def _cached(cache, key, compute):
-    """compute() once: its JSON result is kept in the file `cache` (None: no file) under key,
-    so a section measured by an earlier (or parallel) run of this script is reused."""
-    data = {}
-    if cache and os.path.exists(cache):
-        with open(cache) as fh:
-            data = json.load(fh)
-    if key in data:
-        return data[key]
-    out = compute()
-    if cache:
-        if os.path.exists(cache):
-            with open(cache) as fh:
-                data = json.load(fh)
-        data[key] = out
-        with open(cache, "w") as fh:
-            json.dump(data, fh)
-    return out
+def fixed_dt_fd(params, log, name="ss20_pb", test="srt", rel=1e-4):
+    """Central differences (step rel p) of the differentiable dynamic path
+    (procedures/grid_dynamic.DynamicGridTest: viscous damping, dt fixed at the config's
+    parameters), which has no timestep that moves with the stiffness."""
+    from jaxdem.procedures.grid_dynamic import DynamicGridTest
+    grid_cfg, tcfg = GT.load_test_setup(_path(name), test)
+    dt = DynamicGridTest(generate_grid_set(grid_cfg), test, tcfg)
+    fn = jax.jit(lambda v: dt(v)[KEY[test]])
+    out = {}
+    for k in params:
+        p = dt.values0[k]
+        h = rel * float(p)
+        out[k] = (float(fn(dict(dt.values0, **{k: p + h})))
+                  - float(fn(dict(dt.values0, **{k: p - h})))) / (2 * h)
+        log(f"fixed-dt dynamic fd {test} {name} {k}: {out[k]:.6g}")
+    free_compiled_if_crowded()
+    return dict(rel=rel, steps=int(dt.n_steps), dt=float(dt.dt), fd=out)
+
+
+def step_dependence(dfd, cost_rows, log, cache=None, params=("emod", "krat", "pb_rmul_join"),
+                    rels=(0.05, 0.1)):
+    """Report lines: the driver's central difference at larger steps and the fixed-dt
+    dynamic path's, beside the 1 % rows `dfd` and the static gradient, for parameters
+    the force hardly depends on (and emod as the control)."""
+    wide = {rel: {o["param"]: o for o in dynamic_fd(cost_rows, log, (("srt", params),),
+                                                   rel=rel, cache=cache)} for rel in rels}
+    fixed = _cached(cache, "fixed_dt_fd:srt:ss20_pb", lambda: fixed_dt_fd(params, log))
+    one = {o["param"]: o for o in dfd}
+    grid_cfg, _ = GT.load_test_setup(_path("ss20_pb"), "srt")
+    values0 = GT.grid_param_values(generate_grid_set(grid_cfg))
+    force = next(r for r in cost_rows if r["name"] == "ss20_pb" and r["test"] == "srt")["nonlinear"]["value"]
+    rels_all = (0.01,) + tuple(rels)
+    lines = ["", "The same for the parameters the force hardly depends on (emod as the control): "
+             "the driver's central difference at steps of "
+             + ", ".join(f"{100 * r:g} %" for r in rels_all) + " (its timestep follows the "
+             "stiffness, so the step count to 1 % strain moves with the parameter), and a "
+             f"central difference (step {fixed['rel']:g} p) of the fixed-dt dynamic path "
+             f"(DynamicGridTest, viscous, {fixed['steps']} steps at dt = {fixed['dt']:.4g} s). "
+             "rel. = non-linear static / that - 1.", "",
+             "| parameter | elasticity | " + " | ".join(f"driver FD {100 * r:g} % | rel." for r in rels_all)
+             + " | fixed-dt FD | rel. | non-linear static |",
+             "|---|---:|" + "---:|---:|" * (len(rels_all) + 1) + "---:|"]
+    for k in params:
+        if k not in one:
+            continue
+        g = one[k]["nonlinear"]
+        row = [one[k]] + [wide[r][k] for r in rels]
+        cells = " | ".join(f"{o['fd']:.6g} | {100 * (g / o['fd'] - 1):+.2f} %" for o in row)
+        f = fixed["fd"][k]
+        el = g * float(values0[k]) / force
+        lines.append(f"| {k} | {el:+.4f} | {cells} | {f:.6g} | {100 * (g / f - 1):+.2f} % | {g:.6g} |")
+    return lines
 
 
 def nonlinear_section(rows_lin, repeats, quick=False, cache=None, parts=None):
     """The report lines; cache: a JSON file of measured parts (see _cached); parts: the
-    parts to measure (asm, srt_mat, cost, static_fd, dynamic_fd; None: all), the others are
+    parts to measure (asm, srt_mat, cost, static_fd, dynamic_fd, dfd_steps; None: all), the
+    others are
     read from the cache or left out."""
     def log(msg):
         print(msg, flush=True)
@@ -339,4 +369,7 @@ def nonlinear_section(rows_lin, repeats, quick=False, cache=None, parts=None):
         lines.append(f"| {o['test'].upper()} {KEY[o['test']]} | {o['param']} | {o['fd']:.6g} | "
                      f"{o['nonlinear']:.6g} | {100 * (o['nonlinear'] / o['fd'] - 1):+.3f} % | "
                      f"{o['linear']:.6g} | {100 * (o['linear'] / o['fd'] - 1):+.3f} % | {o['t']:.0f} |")
+    if dfd and (parts is None or "dfd_steps" in parts
+                or _read(cache, "fixed_dt_fd:srt:ss20_pb") is not None):
+        lines += step_dependence(dfd, cr, log, cache)
     return lines
