@@ -40,7 +40,8 @@ from bench_common import run_header, run_meta  # noqa: E402  (benchmarks/ is the
 
 from jaxdem.bodies import make_spheres  # noqa: E402
 from jaxdem.procedures.compress import CompressConfig, build  # noqa: E402
-from jaxdem.scene import PairInteraction, Scene, TimestepPolicy, hill_params, make_system  # noqa: E402
+from jaxdem.contacts import hill_params  # noqa: E402
+from jaxdem.scene import PairInteraction, Scene, TimestepPolicy, make_system  # noqa: E402
 from jaxdem.simulate import InstabilityError, Simulation  # noqa: E402
 
 DTYPES = {"float32": jnp.float32, "float64": jnp.float64}

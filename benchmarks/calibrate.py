@@ -213,7 +213,7 @@ def main():
     import jax
     jax.config.update("jax_enable_x64", True)
     from jaxdem.io.atomic import write_json
-    from calibrate.run import load_calibration_config, run_calibration
+    from jaxdem.calibrate.run import load_calibration_config, run_calibration
     kept = {}
     if args.only is not None and os.path.isfile(JSON):
         kept = json.load(open(JSON)).get("results", {})

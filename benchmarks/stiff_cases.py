@@ -39,7 +39,8 @@ from bench_common import run_header  # noqa: E402  (benchmarks/ is the script's 
 from jaxdem.bodies import box_walls, make_spheres  # noqa: E402
 from jaxdem.procedures.moisture import make_wet  # noqa: E402
 from jaxdem.procedures.packing import box_for_porosity, random_sequential  # noqa: E402
-from jaxdem.scene import PairInteraction, Scene, TimestepPolicy, hill_params, make_system  # noqa: E402
+from jaxdem.contacts import hill_params  # noqa: E402
+from jaxdem.scene import PairInteraction, Scene, TimestepPolicy, make_system  # noqa: E402
 from jaxdem.simulate import InstabilityError, Simulation  # noqa: E402
 
 E0, NU, RHO = 29e9, 0.15, 2650.0

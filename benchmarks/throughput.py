@@ -146,7 +146,8 @@ def jax_worker(n, precision, steps, repeats, warm, out):
 
     monitoring.register_event_duration_secs_listener(on_event)
     from jaxdem.bodies import make_spheres
-    from jaxdem.scene import PairInteraction, Scene, TimestepPolicy, hill_params, make_system
+    from jaxdem.contacts import hill_params
+    from jaxdem.scene import PairInteraction, Scene, TimestepPolicy, make_system
     from jaxdem.simulate import Simulation
     t_import = time.time() - t_start
 

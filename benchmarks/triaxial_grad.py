@@ -147,7 +147,7 @@ def main():
 
     sc, s = specimen(args.damping, args.zeta)
     n_grains, n_slots = int(s.bodies.n), int(s.pairs[0].idx.shape[-1])
-    e0, mu0 = float(s.bodies.young[0]), float(s.params[0].fric)
+    e0, mu0 = float(s.bodies.young[0]), float(s.params[TG.grain_contact(sc)[1].name].fric)
     v0 = {"emod": jnp.asarray(e0), "fric": jnp.asarray(mu0)}
     unit = lambda e, m: {"emod": jnp.asarray(e), "fric": jnp.asarray(m)}
 

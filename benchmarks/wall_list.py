@@ -2,9 +2,8 @@
 
     python benchmarks/wall_list.py [--steps 3000] [--repeats 3] MATERIAL.h5 [MATERIAL.h5 ...]
 
-Each wall used to be evaluated against every body each step; the Simulation now keeps a
-list of the bodies within reach of a wall (renewed with the pair lists) and evaluates only
-those. This runs the same saved material from the same state for --steps steps both ways
+The Simulation keeps a list of the bodies within reach of a wall (renewed with the pair
+lists) and evaluates only those, rather than every body against every wall each step. This runs the same saved material from the same state for --steps steps both ways
 (near_walls=True / False), alternating, --repeats times each after a warm-up run that
 compiles, and reports the best time per step of each and their ratio, the list's size, and
 how far the two end states drift apart (round-off: the wall forces are summed over fewer

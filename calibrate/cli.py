@@ -21,7 +21,7 @@ def add_parser(subparsers):
 
 
 def cmd_calibrate(args):
-    from calibrate.run import load_calibration_config, run_calibration
+    from jaxdem.calibrate.run import load_calibration_config, run_calibration
     cfg = load_calibration_config(args.config)
     say = lambda m: print(f"jaxdem: {m}", file=sys.stderr, flush=True)
     s = run_calibration(cfg, args.out, verify=getattr(args, "verify", False), progress=say)

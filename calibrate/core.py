@@ -49,7 +49,7 @@ import numpy as np
 
 from jaxdem.validation import ConfigError
 
-from calibrate.transforms import Bounded
+from jaxdem.calibrate.transforms import Bounded
 
 METHODS = ("lbfgs", "lbfgs-optax", "adam", "nelder-mead")
 PATHS = ("static", "static-nonlinear", "dynamic")

@@ -54,11 +54,10 @@ import time
 import numpy as np
 
 from jaxdem import config as C
+from jaxdem.calibrate.core import (METHODS, PATHS, Problem, Regularization, Target,
+                                   call_cost, closing_steps, identifiability, minimize)
+from jaxdem.calibrate.transforms import Bounded
 from jaxdem.validation import ConfigError
-
-from calibrate.core import (METHODS, PATHS, Problem, Regularization, Target,
-                            call_cost, closing_steps, identifiability, minimize)
-from calibrate.transforms import Bounded
 
 OPT_SCHEMA = dict(method=str, max_iter=int, rtol=float, gtol=float, ftol=float,
                   learning_rate=float, memory_size=int, baseline=bool, baseline_max_iter=int)

@@ -2,7 +2,13 @@
 `jaxdem genesis CONFIG --out DIR [--resume] [--force] [--checkpoint-every N] [--n-lim N]`,
 `jaxdem triaxial CONFIG --out DIR [--material FILE] [--resume] [--force]`,
 `jaxdem study CONFIG --out DIR [--fresh] [--force]`,
-`jaxdem calibrate CONFIG --out DIR [--verify]` (grid parameters against SRT / ASM / MAT targets).
+`jaxdem calibrate CONFIG --out DIR [--verify]` (grid parameters against SRT / ASM / MAT targets),
+`jaxdem export-vtk FILE.h5 --out DIR [--material FILE] [--member K]` (a saved material, checkpoint
+or triaxial result as ParaView files).
+
+Long commands show one progress display on stderr (a bar on a terminal, a plain line every
+10 s otherwise); --quiet turns it off. --vtk-every N (genesis, triaxial, grid-test) writes
+OUT/vtk/*.pvd for ParaView: a frame every N steps, at each phase end and at the end.
 
 Exit codes: 0 done; 2 bad input (a config, an option or an input file; nothing was run, or
 a saved state does not match what is asked); 3 a phase did not converge (its state saved);
@@ -35,6 +41,14 @@ def _writable(out):
     check_writable(out)
 
 
+def _writers(args):
+    """The run's writer callbacks from --vtk-every (jaxdem.io.writers)."""
+    if not getattr(args, "vtk_every", None):
+        return []
+    from jaxdem.io.writers import make_writer
+    return [make_writer("vtk", os.path.join(args.out, "vtk"), every=args.vtk_every)]
+
+
 def cmd_compress(args):
     from jaxdem.config import load_file
     from jaxdem.procedures.compress import CompressConfig, run, write_figure
@@ -42,7 +56,7 @@ def cmd_compress(args):
            else CompressConfig.from_dict({}))
     _writable(args.out)
     _set_precision(cfg.precision)
-    summary, sim, rec = run(cfg, args.out, progress=True)
+    summary, sim, rec = run(cfg, args.out, progress=not args.quiet)
     fig = write_figure(rec, summary, args.out)
     print()
     print(f"  grains            {summary['n_grains']}")
@@ -62,7 +76,10 @@ def cmd_grid_test(args):
         over["beam_length"] = args.beam_length
     if args.precision:
         over["precision"] = args.precision
-    out = run_grid_test(args.config, args.test, args.out, **over)
+    from jaxdem.callbacks import Progress
+    _writable(args.out)
+    callbacks = _writers(args) + ([] if args.quiet else [Progress()])
+    out = run_grid_test(args.config, args.test, args.out, callbacks=callbacks, **over)
     keys = [k for k in out if k.endswith(("_N", "_m", "_Pa", "_deg", "_Nm", "_N_per_m", "_J", "_s"))
             and not isinstance(out[k], list)]
     for k in keys:
@@ -78,8 +95,9 @@ def cmd_genesis(args):
         cfg = with_packing(cfg, n_lim=args.n_lim)
     _writable(args.out)
     _set_precision(cfg.precision)
-    summary, _ = run_genesis(cfg, args.out, progress=True, resume=args.resume,
-                             checkpoint_every=args.checkpoint_every, force=args.force)
+    summary, _ = run_genesis(cfg, args.out, progress=not args.quiet, resume=args.resume,
+                             checkpoint_every=args.checkpoint_every, force=args.force,
+                             callbacks=_writers(args))
     r = summary["report"]
     print()
     for key in ("n_grains", "n_grid_balls", "porosity", "coordination", "measured_mean_stress_Pa",
@@ -104,7 +122,8 @@ def cmd_triaxial(args):
         cfg = dataclasses.replace(cfg, material=os.path.abspath(args.material), base_dir=".")
     _writable(args.out)
     _set_precision(material_precision(cfg.material_path))
-    summary, _ = run_triaxial(cfg, args.out, progress=True, resume=args.resume, force=args.force)
+    summary, _ = run_triaxial(cfg, args.out, progress=not args.quiet, resume=args.resume,
+                              force=args.force, callbacks=_writers(args))
     r = summary["result"]
     print()
     for k, v in r.items():
@@ -119,12 +138,26 @@ def cmd_study(args):
     from jaxdem.procedures.study import load_study_config, run_study, summary_table
     cfg = load_study_config(args.config)
     _writable(args.out)
-    summary = run_study(cfg, args.out, progress=True, fresh=args.fresh, force=args.force)
+    summary = run_study(cfg, args.out, progress=not args.quiet, fresh=args.fresh, force=args.force)
     print()
     print(f"{summary['name']} study (compression positive)")
     print(summary_table(summary))
     print(f"\nwrote {os.path.join(args.out, 'results.h5')}, {os.path.join(args.out, 'summary.json')}, "
           f"{', '.join(summary['figures'])} (each case's own files in {args.out}/<case>/)")
+    return DONE
+
+
+def cmd_export_vtk(args):
+    from jaxdem.io.export import export, saved_precision
+    from jaxdem.validation import ConfigError
+    if not os.path.isfile(args.file):
+        raise ConfigError(f"{args.file}: file not found")
+    _writable(args.out)
+    _set_precision(saved_precision(args.file))
+    dirs = export(args.file, args.out, material=args.material,
+                  members=None if args.member is None else [args.member])
+    for d in dirs:
+        print(f"  wrote {', '.join(sorted(n for n in os.listdir(d) if n.endswith('.pvd')))} in {d}")
     return DONE
 
 
@@ -141,6 +174,16 @@ def _count(lo):
     return parse
 
 
+def _quiet(p):
+    p.add_argument("--quiet", action="store_true", help="no progress display")
+
+
+def _vtk(p):
+    p.add_argument("--vtk-every", type=_count(1), default=None, metavar="N",
+                   help="write ParaView files to OUT/vtk every N steps (and at each phase end "
+                        "and the end): balls, walls, contact forces, bonds")
+
+
 def parser():
     p = argparse.ArgumentParser(prog="jaxdem", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -148,6 +191,7 @@ def parser():
     c = sub.add_parser("compress", help="compress a polydisperse Hertz packing between moving walls")
     c.add_argument("config", nargs="?", default=None, help="TOML file (default: built-in)")
     c.add_argument("--out", default="runs/compress", help="output folder")
+    _quiet(c)
     c.set_defaults(fn=cmd_compress)
     g = sub.add_parser("grid-test", help="grid calibration test (SRT, ASM, MAT) from a grid TOML")
     g.add_argument("config", help="grid TOML, e.g. configs/grids/ss20_pb.toml")
@@ -156,6 +200,7 @@ def parser():
     g.add_argument("--beam-length", choices=("centre", "radii"), default=None,
                    help="beam length: centre distance (default) or R1 + R2 [PROP]")
     g.add_argument("--precision", choices=("float32", "float64"), default=None)
+    _quiet(g), _vtk(g)
     g.set_defaults(fn=cmd_grid_test)
     force = "continue or reuse a saved state made by another config or code version (the " \
             "differences are recorded in summary.json as forced_mismatch)"
@@ -169,6 +214,7 @@ def parser():
                         "and on Ctrl-C)")
     m.add_argument("--n-lim", type=_count(1), default=None,
                    help="override packing.n_lim (steps per phase)")
+    _quiet(m), _vtk(m)
     m.set_defaults(fn=cmd_genesis)
     t = sub.add_parser("triaxial", help="triaxial test (genesis first, or a saved material)")
     t.add_argument("config", help="triaxial TOML, e.g. configs/triaxial/ag_dry.toml")
@@ -177,14 +223,26 @@ def parser():
                    help="a saved material (HDF5) or a material TOML instead of the config's")
     t.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.h5 if present")
     t.add_argument("--force", action="store_true", help=force)
+    _quiet(t), _vtk(t)
     t.set_defaults(fn=cmd_triaxial)
     st = sub.add_parser("study", help="several triaxial cases, a summary table and gain factors")
     st.add_argument("config", help="study TOML, e.g. configs/studies/ag.toml")
     st.add_argument("--out", default="runs/study", help="output folder")
     st.add_argument("--fresh", action="store_true", help="start over (default: resume)")
     st.add_argument("--force", action="store_true", help=force)
+    _quiet(st)
     st.set_defaults(fn=cmd_study)
-    from calibrate.cli import add_parser as add_calibrate
+    e = sub.add_parser("export-vtk", help="a saved material, checkpoint or triaxial result as "
+                                          "ParaView files (.pvd, .vtu)")
+    e.add_argument("file", help="an HDF5 file: material.h5, checkpoint.h5 or results.h5")
+    e.add_argument("--out", required=True, help="output folder")
+    e.add_argument("--material", default=None,
+                   help="for a triaxial file: the material it was made from (default: "
+                        "material/material.h5 beside it)")
+    e.add_argument("--member", type=_count(0), default=None,
+                   help="only this ensemble member (default: all, one folder each)")
+    e.set_defaults(fn=cmd_export_vtk)
+    from jaxdem.calibrate.cli import add_parser as add_calibrate
     add_calibrate(sub)
     return p
 

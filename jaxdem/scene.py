@@ -8,6 +8,7 @@ pair lists with history, contact parameters, the timestep and the energy ledger.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
 from typing import Tuple
 
 import jax
@@ -17,45 +18,47 @@ import numpy as np
 from jaxdem.bodies.spheres import GRAIN, Spheres
 from jaxdem.bodies.walls import Walls, no_walls, wall_offsets
 from jaxdem.contacts.geometry import PairHistory
-from jaxdem.contacts.hill import HillParams
-from jaxdem.contacts.linear import LinearParams
+from jaxdem.contacts.registry import (DEFAULT_BOND_LAW, DEFAULT_PAIR_LAW, bond_law, law_of,
+                                      pair_law)
 from jaxdem.neighbors.pairs import PairList
 from jaxdem.tree import pytree
 from jaxdem import validation as V
 
-LAWS = ("hill", "linear")
-BOND_LAWS = ("pbond", "beam")
-
 
 @dataclasses.dataclass(frozen=True)
 class PairInteraction:
-    """One kind of unbonded ball-ball contact: the law used between bodies of `groups`.
-    `wet` traces the suction branch of hill, `dashpot` its viscous damping."""
+    """One kind of unbonded ball-ball contact: the law (a name in contacts/registry.py) used
+    between bodies of `groups`. `wet`, `dashpot`: static switches of laws that implement
+    them (the suction branch and the viscous damping of hill)."""
     name: str
-    law: str = "hill"
+    law: str = DEFAULT_PAIR_LAW
     groups: Tuple[int, int] = (GRAIN, GRAIN)
     wet: bool = False
     dashpot: bool = False
 
     def __post_init__(self):
-        V.check_choice(f"interaction '{self.name}'.law", self.law, LAWS)
-        if self.law != "hill" and (self.wet or self.dashpot):
-            raise V.ConfigError(f"interaction '{self.name}': wet/dashpot apply to the hill law only")
+        law = pair_law(self.law, f"interaction '{self.name}'.law")
+        off = [k for k in ("wet", "dashpot") if getattr(self, k) and k not in law.switches]
+        if off:
+            raise V.ConfigError(f"interaction '{self.name}': the {self.law} law has no "
+                                f"{'/'.join(off)} switch (it has {list(law.switches)})")
 
 
 @dataclasses.dataclass(frozen=True)
 class BondInteraction:
-    """A static list of bonded pairs (grid ribs and junctions) using `law`: 'pbond' (linear
-    parallel bond) or 'beam'. Bonded pairs never also get an unbonded contact. `breakable`
-    traces the parallel-bond strength check (off: pdPkg grids never break)."""
+    """A static list of bonded pairs (grid ribs and junctions) using `law` (a name in
+    contacts/registry.py, e.g. the linear parallel bond or the beam). Bonded pairs never
+    also get an unbonded contact. `breakable` traces the law's strength check (off: pdPkg
+    grids never break)."""
     name: str
-    law: str = "pbond"
+    law: str = DEFAULT_BOND_LAW
     breakable: bool = False
 
     def __post_init__(self):
-        V.check_choice(f"bond interaction '{self.name}'.law", self.law, BOND_LAWS)
-        if self.breakable and self.law != "pbond":
-            raise V.ConfigError(f"bond interaction '{self.name}': breakage is defined for pbond only")
+        law = bond_law(self.law, f"bond interaction '{self.name}'.law")
+        if self.breakable and law.breaks is None:
+            raise V.ConfigError(f"bond interaction '{self.name}': the {self.law} law defines "
+                                "no breakage")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -80,8 +83,10 @@ class TimestepPolicy:
 class Scene:
     """Static description. domain_lo/hi must contain every body for the whole run; skin is
     the neighbor-list skin (m); energy_factor bounds kinetic energy by that multiple of the
-    energy that has entered the system (instability check); servo traces the vessel
-    controls (wall servo, calming) after each step, and the System then carries a Control."""
+    energy that has entered the system (instability check); controls: the registered
+    controllers (jaxdem/dynamics/controllers) applied after each step, e.g. ("servo",
+    "platens", "calm"); only these are traced, in registry order, and System.control holds
+    {name: state} for each."""
     interactions: Tuple[PairInteraction, ...]
     domain_lo: Tuple[float, float, float]
     domain_hi: Tuple[float, float, float]
@@ -91,10 +96,15 @@ class Scene:
     energy_factor: float = 2.0
     energy_floor: float = 1e-20
     bonds: Tuple[BondInteraction, ...] = ()
-    servo: bool = False
+    controls: Tuple[str, ...] = ()
     viscous_damping: bool = False
 
     def __post_init__(self):
+        from jaxdem.dynamics.controllers.registry import ordered
+        if isinstance(self.controls, str):
+            raise V.ConfigError(f"scene.controls: a tuple of controller names; got the string "
+                                f"{self.controls!r}")
+        object.__setattr__(self, "controls", ordered(self.controls))
         lo, hi = np.asarray(self.domain_lo, float), np.asarray(self.domain_hi, float)
         if lo.shape != (3,) or hi.shape != (3,) or np.any(hi <= lo):
             raise V.ConfigError(f"scene.domain: need hi > lo on all 3 axes; got {lo}, {hi}")
@@ -149,9 +159,10 @@ class Energy:
 class System:
     """Dynamic state of one specimen (add a leading axis for a vmapped batch).
 
-    pairs / params: one PairList and one HillParams|LinearParams per scene interaction.
-    bonds / bond_params: one BondList and one ParallelBondParams|BeamParams per scene bond
-    interaction.
+    pairs: one PairList per scene interaction, in scene order; params: {interaction name:
+    its law's params pytree}. bonds: one BondList per scene bond interaction, in scene
+    order; bond_params: {bond interaction name: its law's params}. Change a value with
+    `with_params`.
     plane_history (N,P) and cyl_history (N,C): ball-wall contact history.
     x_ref (N,3): positions when the pair lists were built. wall_near (K,) int32: the bodies
     that can reach a wall before the next rebuild (empty slots N), the only ones evaluated
@@ -162,8 +173,8 @@ class System:
     (N,) the sum of contact force magnitudes on each body (for the equilibrium ratio).
     strain: stored contact energy at the current positions; bond_strain: its part in bonds
     (the grid strain energy E_g). dt: the next step; dt_prev:
-    the last one (the velocity kick spans their mean). control: the vessel's servo and
-    calming state (dynamics/control.py) in a `Scene.servo` scene, else None.
+    the last one (the velocity kick spans their mean). control: {controller name: state}
+    for each of `Scene.controls` (dynamics/controllers), {} if none.
     full_step () bool: True while bodies.velocity / omega hold the full-step values v(0),
     w(0) given to make_system (velocity_time='full'); the first force evaluation
     (dynamics/step.py `restart`, run by the Simulation driver) kicks them back half a step to
@@ -172,9 +183,9 @@ class System:
     bodies: Spheres
     walls: Walls
     pairs: tuple
-    params: tuple
+    params: dict
     bonds: tuple
-    bond_params: tuple
+    bond_params: dict
     plane_history: PairHistory
     cyl_history: PairHistory
     x_ref: jax.Array
@@ -194,21 +205,53 @@ class System:
     control: object = None
 
 
-def hill_params(fric=0.4, suction=0.0, damp=0.0, rupture=2.0, dtype=jnp.float64) -> HillParams:
-    V.check_nonnegative("hill.fric", fric)
-    V.check_nonnegative("hill.suction", suction)
-    V.check_range("hill.damp", damp, 0.0, 1.0)
-    V.check_positive("hill.rupture", rupture)
-    a = lambda v: jnp.asarray(v, dtype)
-    return HillParams(a(fric), a(suction), a(damp), a(rupture))
+def by_name(inters, given, what):
+    """{interaction name: entry}: from a mapping keyed by name, or a sequence with one entry
+    per interaction in scene order."""
+    names = [i.name for i in inters]
+    if isinstance(given, Mapping):
+        if set(given) != set(names):
+            raise V.ConfigError(f"{what}: need one entry per interaction {names}; "
+                                f"got {sorted(given)}")
+        return {n: given[n] for n in names}
+    given = tuple(given)
+    if len(given) != len(names):
+        raise V.ConfigError(f"{what}: need one entry per interaction ({len(names)}: {names}), "
+                            f"got {len(given)}")
+    return dict(zip(names, given))
 
 
-def linear_params(emod, krat=0.0, fric=0.0, dtype=jnp.float64) -> LinearParams:
-    V.check_nonnegative("linear.emod", emod)
-    V.check_nonnegative("linear.krat", krat)
-    V.check_nonnegative("linear.fric", fric)
-    a = lambda v: jnp.asarray(v, dtype)
-    return LinearParams(a(emod), a(krat), a(fric))
+def check_params(law, where, p):
+    if not isinstance(p, law.params):
+        raise V.ConfigError(f"{where} must be {law.params.__name__}; got {type(p).__name__}")
+    law.check(p, where)
+
+
+def with_params(system: System, name: str, **values) -> System:
+    """The system with fields of interaction `name`'s parameters (pair or bond) replaced,
+    e.g. with_params(s, "grain-grain", fric=0.6). A value broadcasts against the field, so a
+    scalar reaches every member of a batched System (leading axis) and a (B,) array gives
+    one per member. Concrete values are range-checked by the law; traced ones (inside jit
+    or grad) are taken as they are."""
+    table = "params" if name in system.params else "bond_params"
+    have = getattr(system, table)
+    if name not in have:
+        raise V.ConfigError(f"with_params: no interaction '{name}'; have "
+                            f"{sorted(system.params) + sorted(system.bond_params)}")
+    p = have[name]
+    fields = [f.name for f in dataclasses.fields(p)]
+    bad = sorted(set(values) - set(fields))
+    if bad:
+        raise V.ConfigError(f"with_params: {type(p).__name__} has no field {bad}; valid: {fields}")
+
+    def put(old, v):
+        old = jnp.asarray(old)
+        v = jnp.asarray(v, old.dtype)
+        return jnp.broadcast_to(v, jnp.broadcast_shapes(old.shape, v.shape))
+
+    p = p.replace(**{k: put(getattr(p, k), v) for k, v in values.items()})
+    law_of(p).check(p, name)
+    return system.replace(**{table: {**have, name: p}})
 
 
 def interaction_cutoff(inter: PairInteraction, bodies: Spheres) -> float:
@@ -222,14 +265,10 @@ def interaction_cutoff(inter: PairInteraction, bodies: Spheres) -> float:
 
 
 def check_system_inputs(scene: Scene, bodies: Spheres, walls: Walls, params):
-    """Bad input fails here, before compilation."""
-    if len(params) != len(scene.interactions):
-        raise V.ConfigError(f"params: need one entry per interaction "
-                            f"({len(scene.interactions)}), got {len(params)}")
-    for inter, p in zip(scene.interactions, params):
-        want = HillParams if inter.law == "hill" else LinearParams
-        if not isinstance(p, want):
-            raise V.ConfigError(f"params for '{inter.name}' must be {want.__name__}")
+    """Bad input fails here, before compilation. Returns params by interaction name."""
+    params = by_name(scene.interactions, params, "params")
+    for inter in scene.interactions:
+        check_params(pair_law(inter.law), f"params['{inter.name}']", params[inter.name])
     x = V.check_finite("bodies.position", bodies.position)
     lo, hi = np.asarray(scene.domain_lo), np.asarray(scene.domain_hi)
     out = np.any((x < lo) | (x > hi), axis=1)
@@ -237,6 +276,7 @@ def check_system_inputs(scene: Scene, bodies: Spheres, walls: Walls, params):
         k = int(np.argmax(out))
         raise V.ConfigError(f"bodies.position: body {k} at {x[k]} lies outside the scene domain "
                             f"[{lo}, {hi}]")
+    return params
 
 
 VELOCITY_TIMES = ("full", "half")
@@ -246,7 +286,10 @@ def make_system(scene: Scene, bodies: Spheres, walls: Walls | None = None, param
                 dt=1e-6, gravity=(0.0, 0.0, 0.0), bonds=(), bond_params=(), control=None,
                 velocity_time="full") -> System:
     """Assemble a System with empty pair lists (the simulation driver fills them).
-    bonds: one (2, B) int array of bonded pairs per scene bond interaction.
+    params: {interaction name: params} (or one per scene interaction, in order); bonds,
+    bond_params: the same for the scene's bond interactions, bonds (2, B) int arrays of
+    bonded pairs. control: {name: state} for each of scene.controls
+    (jaxdem.dynamics.controllers.init_controls).
 
     velocity_time: when the given bodies.velocity / omega are taken.
     'full' (default): at t = 0, beside the positions x(0) (velocities from another code, an
@@ -270,26 +313,21 @@ def make_system(scene: Scene, bodies: Spheres, walls: Walls | None = None, param
     before this option existed."""
     V.check_choice("velocity_time", velocity_time, VELOCITY_TIMES)
     walls = no_walls(bodies.position.dtype) if walls is None else walls
-    check_system_inputs(scene, bodies, walls, params)
-    if scene.servo != (control is not None):
-        raise V.ConfigError("control: a Scene with servo=True needs a Control (make_control), "
-                            "and a scene without servo takes none")
-    if control is not None:
-        from jaxdem.bodies.vessel import n_directions
-        if control.target.shape != (n_directions(walls),):
-            raise V.ConfigError(f"control: {control.target.shape[0]} servo directions for a vessel "
-                                f"with {n_directions(walls)}")
-    bond_lists = check_bonds(scene, bodies, bonds, bond_params)
-    bond_params = tuple(jax.tree_util.tree_map(lambda a: jnp.asarray(a, bodies.position.dtype), p)
-                        for p in bond_params)
+    params = check_system_inputs(scene, bodies, walls, params)
+    from jaxdem.dynamics.controllers.registry import check_controls
+    check_controls(scene, control, walls)
+    control = {} if control is None else dict(control)
+    bond_lists, bond_params = check_bonds(scene, bodies, bonds, bond_params)
+    bond_params = {k: jax.tree_util.tree_map(lambda a: jnp.asarray(a, bodies.position.dtype), p)
+                   for k, p in bond_params.items()}
     V.check_positive("dt", dt)
     dtype = bodies.position.dtype
     n = bodies.n
     zero = jnp.zeros((), dtype)
     pairs = tuple(PairList(jnp.full((2, 0), n, jnp.int32), PairHistory.zeros(0, dtype))
                   for _ in scene.interactions)
-    return System(bodies=bodies, walls=walls, pairs=pairs, params=tuple(params),
-                  bonds=bond_lists, bond_params=tuple(bond_params),
+    return System(bodies=bodies, walls=walls, pairs=pairs, params=params,
+                  bonds=bond_lists, bond_params=bond_params,
                   plane_history=_wall_history(n, walls.n_planes, dtype),
                   cyl_history=_wall_history(n, walls.n_cylinders, dtype),
                   x_ref=bodies.position, wall_near=jnp.zeros((0,), jnp.int32),
@@ -303,33 +341,21 @@ def make_system(scene: Scene, bodies: Spheres, walls: Walls | None = None, param
 
 
 def check_bonds(scene, bodies, bonds, bond_params):
-    from jaxdem.contacts.bonds import BeamParams, BondState, ParallelBondParams
+    """(bond lists in scene order, bond params by name)."""
+    from jaxdem.contacts.bonds import BondState
     from jaxdem.neighbors.pairs import BondList
-    if len(bonds) != len(scene.bonds) or len(bond_params) != len(scene.bonds):
-        raise V.ConfigError(f"bonds: need one bond array and one params entry per scene bond "
-                            f"interaction ({len(scene.bonds)})")
+    bonds = by_name(scene.bonds, bonds, "bonds")
+    bond_params = by_name(scene.bonds, bond_params, "bond_params")
     out = []
     x = np.asarray(bodies.position)
     dtype = bodies.position.dtype
-    for inter, idx, p in zip(scene.bonds, bonds, bond_params):
-        idx = np.asarray(idx)
+    for inter in scene.bonds:
+        idx, p = np.asarray(bonds[inter.name]), bond_params[inter.name]
         if idx.ndim != 2 or idx.shape[0] != 2:
             raise V.ConfigError(f"bonds '{inter.name}': shape must be (2, B); got {idx.shape}")
         if idx.size and (idx.min() < 0 or idx.max() >= bodies.n or np.any(idx[0] == idx[1])):
             raise V.ConfigError(f"bonds '{inter.name}': indices must be distinct bodies in [0, {bodies.n})")
-        want = ParallelBondParams if inter.law == "pbond" else BeamParams
-        if not isinstance(p, want):
-            raise V.ConfigError(f"bond params for '{inter.name}' must be {want.__name__}")
-        for f in dataclasses.fields(p):
-            val = getattr(p, f.name)
-            if f.name == "poisson":
-                V.check_poisson(f"{inter.name}.poisson", val)
-            elif f.name in ("tensile", "shear"):
-                V.check_range(f"{inter.name}.{f.name}", np.where(np.isinf(val), 1.0, val), lo=0.0, lo_open=True)
-            elif f.name == "beta":
-                V.check_range(f"{inter.name}.beta", val, 0.0, 1.0)
-            else:
-                V.check_positive(f"{inter.name}.{f.name}", val)
+        check_params(bond_law(inter.law), inter.name, p)
         b = idx.shape[1]
         d = x[idx[1]] - x[idx[0]]
         n = d / np.linalg.norm(d, axis=1, keepdims=True)
@@ -342,7 +368,7 @@ def check_bonds(scene, bodies, bonds, bond_params):
         state = BondState(z, jnp.zeros((b, 3), dtype), z, jnp.zeros((b, 3), dtype),
                           jnp.asarray(t, dtype), jnp.zeros((b,), bool))
         out.append(BondList(jnp.asarray(idx, jnp.int32), state))
-    return tuple(out)
+    return tuple(out), bond_params
 
 
 def _wall_history(n, w, dtype):

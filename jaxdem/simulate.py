@@ -3,14 +3,13 @@
 `Simulation` is the host-side driver: it owns the jax-md lists, runs `lax.while_loop`
 chunks of a vmapped step (a single specimen is a batch of one), stops a chunk early when
 any member needs a new pair list or became unstable, rebuilds (reallocating on overflow),
-and raises `InstabilityError` with the step and the body. `rollout` is the pure,
-differentiable path: a `lax.scan` over a fixed pair list.
+and raises `InstabilityError` with the step and the body. Between chunks it calls the
+run's callbacks (jaxdem.callbacks: progress display, writers), never inside the compiled
+step. `rollout` is the pure, differentiable path: a `lax.scan` over a fixed pair list.
 """
 from __future__ import annotations
 
 import copy
-import sys
-import time
 from functools import lru_cache, partial
 
 import jax
@@ -293,16 +292,34 @@ class Simulation:
         return jax.tree_util.tree_map(lambda a: a[0], self.systems)
 
     # -- time loop ------------------------------------------------------------------------
-    def run(self, n_steps, progress=False, checkpoint=None, checkpoint_every=None):
+    def run(self, n_steps, progress=False, checkpoint=None, checkpoint_every=None,
+            callbacks=None):
         """Advance n_steps. Returns the recorded pytree (numpy, (steps, batch, ...)) or None.
-        checkpoint: an HDF5 path written every `checkpoint_every` steps and at the end."""
+        checkpoint: an HDF5 path written every `checkpoint_every` steps and at the end.
+        callbacks: host functions called between chunks (jaxdem.callbacks: a list, or the
+        Hooks of a longer run that owns them); progress: add the progress display."""
+        from jaxdem.callbacks import as_hooks
+        hooks, own = as_hooks(callbacks, progress)
+        try:
+            out = self._run_steps(n_steps, hooks, own, checkpoint, checkpoint_every)
+            if own:
+                hooks.end(self)
+            return out
+        finally:
+            if own:
+                hooks.close()
+
+    def _run_steps(self, n_steps, hooks, own, checkpoint, checkpoint_every):
         done, records = 0, []
         # False: a guard failing on the very first step rebuilds once before it counts as a
         # body too fast (the host may have moved walls or bodies since the last rebuild)
         fresh = False
-        t0, last_print, last_ckpt = time.time(), 0.0, 0
+        last_ckpt = 0
         while done < n_steps:
             n = min(self.chunk, n_steps - done)
+            room = hooks.room(self)
+            if room:                # end the chunk where a callback is due
+                n = min(n, room)
             i, s, code, body, guard, buf = self._run(self.systems, jnp.asarray(n, jnp.int32))
             i = int(i)
             code = np.asarray(code)
@@ -327,9 +344,9 @@ class Simulation:
                 fresh = True
             else:
                 fresh = i == 0
-            if progress and (time.time() - last_print > 2.0 or done >= n_steps):
-                last_print = time.time()
-                _progress(done, n_steps, t0, self.systems)
+            if own:
+                hooks.fraction = done / n_steps
+            hooks.steps(self)
             if checkpoint and checkpoint_every and done - last_ckpt >= checkpoint_every:
                 self._checkpoint(checkpoint)
                 last_ckpt = done
@@ -339,16 +356,25 @@ class Simulation:
             return None
         return jax.tree_util.tree_map(lambda *a: np.concatenate(a, 0), *records)
 
-    def run_until(self, criterion, max_steps, every=500, name="criterion", progress=False):
+    def run_until(self, criterion, max_steps, every=500, name="criterion", progress=False,
+                  callbacks=None):
         """Run chunks of `every` steps until the pure, scalar-valued `criterion(System)` holds
         for every member. Returns the steps taken; raises ConvergenceError after max_steps."""
+        from jaxdem.callbacks import as_hooks
+        hooks, own = as_hooks(callbacks, progress)
         check = batched_criterion(criterion)
         done = 0
-        while not bool(np.all(np.asarray(check(self.systems)))):
-            if done >= max_steps:
-                raise ConvergenceError(f"{name} not reached within {max_steps} steps")
-            self.run(min(every, max_steps - done), progress=progress)
-            done += min(every, max_steps - done)
+        try:
+            while not bool(np.all(np.asarray(check(self.systems)))):
+                if done >= max_steps:
+                    raise ConvergenceError(f"{name} not reached within {max_steps} steps")
+                self.run(min(every, max_steps - done), callbacks=hooks)
+                done += min(every, max_steps - done)
+            if own:
+                hooks.end(self)
+        finally:
+            if own:
+                hooks.close()
         return done
 
     def _checkpoint(self, path):
@@ -366,18 +392,6 @@ class Simulation:
 def _blank_history(idx, dtype):
     b, _, p = idx.shape
     return PairHistory(jnp.zeros((b, p, 3), dtype), jnp.zeros((b, p), jnp.int32))
-
-
-def _progress(done, total, t0, systems):
-    el = time.time() - t0
-    rate = done / el if el > 0 else 0.0
-    eta = (total - done) / rate if rate > 0 else float("nan")
-    t = float(np.asarray(systems.time).max())
-    dt = float(np.asarray(systems.dt).min())
-    bar = "#" * int(30 * done / total)
-    print(f"\r[{bar:<30}] {done}/{total} steps  t={t:.4g}s dt={dt:.3g}s  "
-          f"{rate:.0f} steps/s  eta {eta:.0f}s", end="\n" if done >= total else "",
-          file=sys.stderr, flush=True)
 
 
 def _invariant_leaves(fn, system):

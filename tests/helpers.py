@@ -4,7 +4,8 @@ import numpy as np
 
 from jaxdem.bodies import box_walls, make_spheres
 from jaxdem.procedures.packing import box_for_porosity, random_sequential
-from jaxdem.scene import PairInteraction, Scene, TimestepPolicy, hill_params, make_system
+from jaxdem.contacts import hill_params
+from jaxdem.scene import PairInteraction, Scene, TimestepPolicy, make_system
 
 E, NU, RHO = 29e9, 0.15, 2650.0
 

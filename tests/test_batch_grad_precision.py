@@ -4,7 +4,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxdem.scene import hill_params
+from jaxdem.contacts import hill_params
 from jaxdem.simulate import Simulation, prepare, rollout
 
 from helpers import packing
@@ -14,6 +14,7 @@ def _stack(systems):
     return jax.tree_util.tree_map(lambda *a: jnp.stack(a), *systems)
 
 
+@pytest.mark.validation
 def test_vmapped_batch_equals_separate_runs():
     """4 specimens differing in seed and friction as one vmapped program == 4 runs."""
     members = []
@@ -34,6 +35,7 @@ def test_vmapped_batch_equals_separate_runs():
         assert int(batch.systems.step[k]) == int(one.system.step)
 
 
+@pytest.mark.validation
 def test_grad_through_100_steps_matches_finite_differences():
     """d/dE of a scalar (sum of x-weighted positions and kinetic energy) after 100 steps,
     reverse mode through lax.scan with jax.checkpoint, vs central differences (h = 1e-5 E)."""
@@ -57,6 +59,7 @@ def test_grad_through_100_steps_matches_finite_differences():
     assert float(g) == pytest.approx(float(fd), rel=1e-4)
 
 
+@pytest.mark.validation
 def test_float32_agrees_with_float64():
     """The same loaded packing in both precisions. At the start, contact energy agrees to
     2e-4 (float32 rounds 0.05 m coordinates to ~4e-9 m, i.e. 5e-5 of the ~1e-4 m overlaps,

@@ -12,10 +12,10 @@ import pytest
 
 jax.config.update("jax_enable_x64", True)
 
-from calibrate.core import Problem, Target, identifiability, minimize   # noqa: E402
-from calibrate.run import calibrated_grid_toml, load_calibration_config  # noqa: E402
+from jaxdem.calibrate.core import Problem, Target, identifiability, minimize   # noqa: E402
+from jaxdem.calibrate.run import calibrated_grid_toml, load_calibration_config  # noqa: E402
 from jaxdem.config import toml_string  # noqa: E402
-from calibrate.transforms import Bounded                                 # noqa: E402
+from jaxdem.calibrate.transforms import Bounded                                 # noqa: E402
 from jaxdem.validation import ConfigError                                # noqa: E402
 
 ROOT = os.path.join(os.path.dirname(__file__), "..")
@@ -66,6 +66,7 @@ def test_loss_gradient_matches_central_differences(srt_tests):
     assert float(v) > 0.01
 
 
+@pytest.mark.validation
 def test_self_consistent_calibration_recovers_emod(srt_tests):
     """Target = the model's own SRT force at E* = 6.3e8 Pa; L-BFGS from 40 % below recovers
     E* to 1e-7 relative (the residual at gtol = 1e-8 is ~1e-9) in a few value-and-grad
@@ -89,6 +90,7 @@ def test_self_consistent_calibration_recovers_emod(srt_tests):
     assert ad["n_vg"] == ad["iterations"] + 1 > 10 * r["iterations"]
 
 
+@pytest.mark.validation
 def test_jacobian_flags_the_undetermined_combination(srt_tests):
     """Two parameters (E*, R̄_m) against one SRT target: J (1 x 2) has one singular value
     ~ |d r / d log p| and the second exactly 0; its right singular vector is the combination
@@ -133,11 +135,12 @@ start = 4.2e8
 """
 
 
+@pytest.mark.validation
 def test_cli_writes_summary_toml_and_figure(tmp_path):
     """cmd_calibrate on a one-parameter SRT config: exit 0, summary.json with the answer and
     residual ~0, calibrated_grid.toml that load_grid_config loads with the calibrated E*
     (other values unchanged), and the figure."""
-    from calibrate.cli import cmd_calibrate
+    from jaxdem.calibrate.cli import cmd_calibrate
     from jaxdem.grid import load_grid_config
     cfg = _write(tmp_path / "cal.toml", TINY)
     out = tmp_path / "out"
@@ -188,7 +191,7 @@ def test_calibrated_toml_escapes_strings_and_keeps_variants(tmp_path):
 def test_bad_config_is_a_config_error_naming_the_field(tmp_path, edit, field):
     """Each bad input raises ConfigError naming its field (output and parameter names are
     checked when the problem is built: targets[0].output, params.emodd)."""
-    from calibrate.run import run_calibration
+    from jaxdem.calibrate.run import run_calibration
     text = TINY.replace(*edit)
     assert text != TINY
     cfg = _write(tmp_path / "bad.toml", text)
@@ -198,12 +201,13 @@ def test_bad_config_is_a_config_error_naming_the_field(tmp_path, edit, field):
     assert want in str(exc.value)
 
 
+@pytest.mark.validation
 def test_verify_reruns_the_target_test_dynamically(tmp_path, srt_tests):
     """--verify's verify_dynamic on a calibrated TOML: E* scaled so that the static SRT gives
     127 N (F is linear in E*); the dynamic SRT (run_grid_test, ~15 s) on the written TOML
     gives 127 N within 0.1 % (the static-dynamic agreement of test_statics; measured
     +0.03 %)."""
-    from calibrate.run import verify_dynamic
+    from jaxdem.calibrate.run import verify_dynamic
     st = srt_tests["srt"]
     f0 = float(jax.jit(st)(st.values0)["force_at_1pct_N"])
     p = _write(tmp_path / "cal_grid.toml", calibrated_grid_toml(GRID, {"emod": E0 * 127.0 / f0}))
@@ -231,7 +235,7 @@ def test_path_selection_builds_the_named_model_or_names_the_path(srt_tests):
     "dynamic" build StaticGridTest(nonlinear=True) / grid_dynamic.DynamicGridTest when this
     build has them (with the same parameter names and config values) and otherwise raise a
     ConfigError naming `path`; an unknown path is a ConfigError naming it."""
-    from calibrate.core import make_test
+    from jaxdem.calibrate.core import make_test
     from jaxdem.procedures import grid_statics as GS
     st = srt_tests["srt"]
     assert isinstance(st, GS.StaticGridTest) and not getattr(st, "nonlinear", False)
@@ -261,7 +265,7 @@ def test_nonlinear_and_dynamic_paths_give_the_linear_srt_force(srt_tests):
     geometric non-linearity of a 1 % pull is of that order). Slow: compiles a Newton solve
     and a checkpointed rollout: 241 s for both, measured on the shared 2-core machine at a
     load average of ~14)."""
-    from calibrate.core import make_test
+    from jaxdem.calibrate.core import make_test
     st = srt_tests["srt"]
     f_lin = float(jax.jit(st)(st.values0)["force_at_1pct_N"])
     present = [p for p, ok in _optional_paths().items() if ok]
@@ -273,6 +277,7 @@ def test_nonlinear_and_dynamic_paths_give_the_linear_srt_force(srt_tests):
         assert f == pytest.approx(f_lin, rel=1e-2), path
 
 
+@pytest.mark.validation
 def test_regularization_fixes_the_null_direction_at_the_center(srt_tests):
     """One SRT target, two parameters (E*, R̄_m) and the prior w sum (log p - log c)^2 toward
     the config (c = 700 MPa, 1.0 mm; start 40 % off). At the minimum the gradient of the data
@@ -283,7 +288,7 @@ def test_regularization_fixes_the_null_direction_at_the_center(srt_tests):
     the config's. The SRT residual is that of the 1-d fit with the prior: ~ r0 w / (|E|^2 +
     w) = 2.7e-4 for r0 = +6.8 % (the config's 135.6 N) and |E|^2 = 2.5: between 0 and 1e-3.
     Weight 0 gives the same loss as no regularization (to 1e-15)."""
-    from calibrate.core import Regularization
+    from jaxdem.calibrate.core import Regularization
     free = [Bounded("emod", 1e7, 1e11), Bounded("pb_rad_mid", 1e-4, 2.9e-3)]
     tg = [Target("srt", "force_at_1pct_N", 127.0)]
     start = {"emod": 4.2e8, "pb_rad_mid": 1.4e-3}
@@ -307,6 +312,7 @@ def test_regularization_fixes_the_null_direction_at_the_center(srt_tests):
     assert start_c.center == start
 
 
+@pytest.mark.validation
 def test_parallel_targets_show_as_a_zero_angle_and_a_dead_ratio(srt_tests):
     """SRT force and SRT stiffness (= F / delta, the same output scaled) as two targets whose
     ratio is not the model's: their gradient directions are parallel (angle 0 to 1e-6 deg),
@@ -315,7 +321,7 @@ def test_parallel_targets_show_as_a_zero_angle_and_a_dead_ratio(srt_tests):
     zero (< 1e-10 of the first). closing_steps for the force: E* alone by 127 / F (F is
     linear in E*: factor to 1e-12, the evaluated force residual < 1e-10), and the other
     target's predicted residual equals the evaluated one (to 1e-12)."""
-    from calibrate.core import closing_steps
+    from jaxdem.calibrate.core import closing_steps
     free = [Bounded("emod", 1e7, 1e11), Bounded("pb_rad_mid", 1e-4, 2.9e-3)]
     pr = Problem(GRID, [Target("srt", "force_at_1pct_N", 127.0),
                         Target("srt", "stiffness_N_per_m", 1.7e5)], free, tests=srt_tests)
@@ -337,6 +343,7 @@ def test_parallel_targets_show_as_a_zero_angle_and_a_dead_ratio(srt_tests):
         st["predicted_rel_residuals"]["srt.stiffness_N_per_m"], abs=1e-12)
 
 
+@pytest.mark.validation
 def test_lbfgs_needs_far_fewer_evaluations_than_nelder_mead_with_five_parameters(srt_tests):
     """All five PB parameters, the SRT target and the prior (weight 1e-2, toward the config),
     from E*, R̄_m 40 % off (ss20_pb_srt5.toml's problem): both reach the same minimum (losses
@@ -345,7 +352,7 @@ def test_lbfgs_needs_far_fewer_evaluations_than_nelder_mead_with_five_parameters
     problem, call_cost; 4 is the conservative side), is at least 4x below Nelder-Mead's
     forward calls (measured 11.1x and 14.4x in total with the measured ratio,
     benchmarks/results/calibrate.md)."""
-    from calibrate.core import Regularization
+    from jaxdem.calibrate.core import Regularization
     free = [Bounded("emod", 1e7, 1e11), Bounded("pb_rad_mid", 1e-4, 2.9e-3),
             Bounded("krat", 0.2, 20.0), Bounded("pb_rad_node", 1e-3, 5e-3),
             Bounded("pb_rmul_join", 0.2, 5.0)]
@@ -362,7 +369,7 @@ def test_compare_to_baseline_counts_to_the_common_goal():
     """compare_to_baseline on a made-up pair of histories: the goal is the lower final loss
     times (1 + 1e-6); each method's count is the first history entry within it (L-BFGS:
     forward calls + value-and-grad calls x the cost ratio); exact arithmetic."""
-    from calibrate.run import compare_to_baseline
+    from jaxdem.calibrate.run import compare_to_baseline
     s = dict(loss=1.0, forward_equivalents=30.0, optimizer_wall_s=2.0, call_cost=dict(ratio=3.0),
              history=[dict(loss=5.0, n_vg=1, n_f=0), dict(loss=1.0000001, n_vg=8, n_f=0),
                       dict(loss=1.0, n_vg=10, n_f=0)],
@@ -382,7 +389,7 @@ def test_shipped_configs_load_with_their_paths_and_priors():
     with the memo's values (docs/model.md §9.1: 127 N, 0.15 Nm/deg, 85.4 MPa; 1.05e5 N/m, 0.47
     Nm/deg, 62.3 MPa), a prior toward the config and the analysis at the start; a
     [regularization] / [analysis] / path given in a config comes back as given."""
-    from calibrate.core import Regularization
+    from jaxdem.calibrate.core import Regularization
     d = os.path.join(ROOT, "configs", "calibrate")
     cfgs = {n: load_calibration_config(os.path.join(d, n)) for n in sorted(os.listdir(d))
             if n.endswith(".toml")}

@@ -6,7 +6,7 @@ import pytest
 from jaxdem.contacts.geometry import PairHistory, ball_ball
 from jaxdem.contacts.hill import hertz_coefficients, hill_contact
 from jaxdem.contacts.linear import linear_contact
-from jaxdem.scene import hill_params, linear_params
+from jaxdem.contacts import hill_params, linear_params
 from jaxdem.simulate import Simulation
 
 from helpers import two_spheres

@@ -16,7 +16,7 @@ import pytest
 from jaxdem import validation as V
 from jaxdem.bodies import box_walls, make_spheres
 from jaxdem.bodies.vessel import servo_state, vessel_lengths, wall_stress
-from jaxdem.dynamics.control import make_control, servo_error
+from jaxdem.dynamics.controllers import init_controls, servo_error
 from jaxdem.dynamics.step import make_step
 from jaxdem.procedures import genesis as G
 from jaxdem.scene import Scene, TimestepPolicy, make_system
@@ -51,11 +51,13 @@ def _one_ball_in_box(target, v_lim=0.5, dtype=jnp.float64):
     b = make_spheres([[0.0, 0.0, 0.0]], [r], fixed=np.ones((1, 6), bool), dtype=dtype)
     walls = box_walls(np.full(3, -(r + 0.002)), np.full(3, r + 0.002), emod=5e8, dtype=dtype)
     sc = Scene((), (-0.05,) * 3, (0.05,) * 3, skin=1e-3,
-               timestep=TimestepPolicy("fixed"), servo=True)
-    c = make_control(walls, target=target, active=True, v_lim=v_lim, dtype=dtype)
+               timestep=TimestepPolicy("fixed"), controls=("servo",))
+    c = init_controls(walls, sc.controls, dtype,
+                      servo=dict(target=target, active=True, v_lim=v_lim))
     return sc, make_system(sc, b, walls, (), dt=2e-6, control=c)
 
 
+@pytest.mark.validation
 def test_servo_in_float32():
     """The same servo in float32 reaches the target pressure to 1e-3: a wall coordinate of
     0.012 m has an ulp of ~1e-9 m against a ~7e-6 m overlap, so P is resolved to ~2e-4."""
@@ -63,7 +65,7 @@ def test_servo_in_float32():
     sim = Simulation(sc, s)
     sim.run(7500)
     st = sim.system
-    assert st.walls.point.dtype == jnp.float32 and st.control.gain.dtype == jnp.float32
+    assert st.walls.point.dtype == jnp.float32 and st.control["servo"].gain.dtype == jnp.float32
     assert float(servo_error(st)) < 1e-3
 
 
@@ -93,6 +95,7 @@ def test_servo_closes_at_v_lim_then_holds_the_target_pressure():
     np.testing.assert_allclose(np.asarray(wall_stress(st.walls)), -target, rtol=1e-6)
 
 
+@pytest.mark.validation
 def test_cylinder_servo_reaches_radial_and_axial_targets():
     """Cylindrical vessel: four held balls at radius 30 mm in the mid-plane; the cylinder
     wall servo (radius) and the platen servo (z) reach their own targets. End state exact:
@@ -104,9 +107,10 @@ def test_cylinder_servo_reaches_radial_and_axial_targets():
     x = np.stack([ring * np.cos(ang), ring * np.sin(ang), np.zeros(4)], 1)
     b = make_spheres(x, [r] * 4, fixed=np.ones((4, 6), bool))
     walls = cylinder_vessel(np.zeros(3), ring + r + 0.002, 2 * r + 0.004, emod=5e8)
-    sc = Scene((), (-0.1,) * 3, (0.1,) * 3, skin=1e-3, timestep=TimestepPolicy("fixed"), servo=True)
+    sc = Scene((), (-0.1,) * 3, (0.1,) * 3, skin=1e-3, timestep=TimestepPolicy("fixed"),
+               controls=("servo",))
     target = np.array([1e5, 3e5])                        # (r, z)
-    c = make_control(walls, target=target, active=True, v_lim=0.5)
+    c = init_controls(walls, sc.controls, servo=dict(target=target, active=True, v_lim=0.5))
     sim = Simulation(sc, make_system(sc, b, walls, (), dt=2e-6, control=c))
     sim.run(12000)
     st = sim.system
@@ -149,30 +153,55 @@ def test_servo_gain_formula():
     st = sim.system
     _, kn, area = (np.asarray(a) for a in servo_state(st.walls))
     want = 0.5 * area / (kn * float(st.dt_prev))
-    np.testing.assert_allclose(np.asarray(st.control.gain), want, rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(st.control["servo"].gain), want, rtol=1e-12)
 
 
 def test_servo_traced_only_in_servo_scenes():
-    """The vessel_control scope appears in the compiled step only when Scene.servo is set."""
+    """Only the controllers a scene lists are in its compiled step, each under its own
+    control_<name> scope: a servo-only scene has no platens, calm or plate code, a scene
+    without controllers none at all, and listing them all traces every one."""
+    from jaxdem.dynamics.controllers import CONTROLLERS
     sc, s = _one_ball_in_box(1e5)
-    txt = jax.jit(make_step(sc)).lower(Simulation(sc, s).system).as_text(debug_info=True)
-    assert "vessel_control" in txt
-    sc2 = dataclasses.replace(sc, servo=False)
-    s2 = s.replace(control=None)
-    txt2 = jax.jit(make_step(sc2)).lower(Simulation(sc2, s2).system).as_text(debug_info=True)
-    assert "vessel_control" not in txt2
+
+    def lowered(scene, control):
+        s2 = make_system(scene, s.bodies, s.walls, (), dt=2e-6, control=control)
+        return jax.jit(make_step(scene)).lower(Simulation(scene, s2).system).as_text(debug_info=True)
+
+    txt = lowered(sc, s.control)
+    assert "control_servo" in txt
+    for name in set(CONTROLLERS) - {"servo"}:
+        assert f"control_{name}" not in txt, name
+    sc0 = dataclasses.replace(sc, controls=())
+    txt0 = lowered(sc0, None)
+    assert not [n for n in CONTROLLERS if f"control_{n}" in txt0]
+    sc_all = dataclasses.replace(sc, controls=tuple(CONTROLLERS))
+    txt_all = lowered(sc_all, init_controls(s.walls, sc_all.controls,
+                                            plate=dict(plane=5, target=10.0)))
+    for name in CONTROLLERS:
+        assert f"control_{name}" in txt_all, name
 
 
 def test_control_mismatch_is_a_config_error():
     sc, s = _one_ball_in_box(1e5)
     with pytest.raises(V.ConfigError, match="control"):
-        make_system(dataclasses.replace(sc, servo=False), s.bodies, s.walls, (), control=s.control)
+        make_system(dataclasses.replace(sc, controls=()), s.bodies, s.walls, (), control=s.control)
+    with pytest.raises(V.ConfigError, match="control"):
+        make_system(dataclasses.replace(sc, controls=("servo", "calm")), s.bodies, s.walls, (),
+                    control=s.control)
     with pytest.raises(V.ConfigError, match="servo.target"):
-        make_control(s.walls, target=0.0, active=True)
+        init_controls(s.walls, ("servo",), servo=dict(target=0.0, active=True))
+    with pytest.raises(V.ConfigError, match="not registered"):
+        Scene((), (-0.05,) * 3, (0.05,) * 3, skin=1e-3, controls=("servo", "thermostat"))
+    with pytest.raises(V.ConfigError, match="does not list"):
+        init_controls(s.walls, ("servo",), calm=dict(every=5))
+    # the controllers run in registry order whatever the order listed
+    sc2 = Scene((), (-0.05,) * 3, (0.05,) * 3, skin=1e-3, controls=("calm", "platens", "servo"))
+    assert sc2.controls == ("calm", "servo", "platens")
 
 
 # -- a whole genesis ------------------------------------------------------------------------
 
+@pytest.mark.validation
 def test_small_genesis_converges_and_reports(small_run):
     """Every phase's criterion holds where the phase ended; the material is at the target
     pressure (walls within eps_P = 1e-2 at the end of confinement; the finalization changes
@@ -206,9 +235,10 @@ def test_small_genesis_converges_and_reports(small_run):
     for f in ("material.h5", "summary.json", "mean_stress.png", "material.png"):
         assert os.path.exists(os.path.join(out, f))
     # friction: mu_CA during confinement, mu afterwards
-    assert float(gen.sim.systems.params[0].fric[0]) == 0.4
+    assert float(gen.sim.systems.params["grain-grain"].fric[0]) == 0.4
 
 
+@pytest.mark.validation
 def test_material_round_trip_is_bit_exact(small_run):
     """Every leaf of the saved System (bodies, walls, contacts with shear and moisture
     history, servo state) comes back with the same dtype and bits."""
@@ -227,6 +257,7 @@ def test_material_round_trip_is_bit_exact(small_run):
         assert "history" in f and "system" in f
 
 
+@pytest.mark.validation
 def test_checkpoint_resume_is_bit_exact(tmp_path):
     """A genesis interrupted after a checkpoint and resumed from it ends in exactly the state
     of the uninterrupted run (same chunks, same pair lists, same arithmetic)."""
@@ -256,6 +287,7 @@ def test_checkpoint_resume_is_bit_exact(tmp_path):
     assert int(resumed.sim.systems.step[0]) == int(ref.sim.systems.step[0])
 
 
+@pytest.mark.validation
 def test_n_lim_stops_with_the_state_saved(tmp_path):
     """A phase that cannot converge in n_lim steps raises GenesisError naming the phase and
     its criterion, and leaves a loadable state."""
@@ -268,6 +300,7 @@ def test_n_lim_stops_with_the_state_saved(tmp_path):
         assert "system" in f
 
 
+@pytest.mark.validation
 def test_ensemble_members_are_one_vmapped_program():
     """Two members with different seed, mu_CA and pressure (resample mode: a fixed grain
     count) run as one batch; each ends at its own pressure within eps_P (and the servo
@@ -279,7 +312,8 @@ def test_ensemble_members_are_one_vmapped_program():
     rec = gen.records()
     confine = np.nonzero(rec["phase"][:, 0] == 2)[0][-1]
     np.testing.assert_allclose(rec["wall_pressure"][confine], [2e5, 4e5], rtol=cfg.packing.tol_pressure * 1.5)
-    np.testing.assert_array_equal(np.asarray(gen.sim.systems.control.target), [[2e5] * 3, [4e5] * 3])
+    np.testing.assert_array_equal(np.asarray(gen.sim.systems.control["servo"].target),
+                                  [[2e5] * 3, [4e5] * 3])
     # different seeds: different packings
     x = np.asarray(gen.sim.systems.bodies.position)
     assert not np.allclose(x[0], x[1])
@@ -297,6 +331,7 @@ def _small_grid_toml(tmp_path):
     return str(path)
 
 
+@pytest.mark.validation
 def test_grid_embedment_bonds_follow_the_grains(tmp_path):
     """The grid's bonds join grid balls (indices after the grains), the grid is fixed until
     the embed phase and free afterwards, and it stores strain energy at the end. Its masses
@@ -386,6 +421,7 @@ check_every = 250
 """
 
 
+@pytest.mark.validation
 def test_cli_genesis_writes_material_summary_and_figures(tmp_path, capsys):
     """`jaxdem genesis CONFIG --out DIR` (the same small material as above, so the compiled
     step is shared): exit 0 and the three kinds of output; with --n-lim too small, exit 3

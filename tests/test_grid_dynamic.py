@@ -18,7 +18,7 @@ from jaxdem.grid import generate_grid_set
 from jaxdem.procedures import grid_dynamic as GD
 from jaxdem.procedures import grid_statics as GS
 from jaxdem.procedures import grid_tests as GT
-from jaxdem.scene import BondInteraction, Scene, TimestepPolicy, make_system
+from jaxdem.scene import BondInteraction, Scene, TimestepPolicy, make_system, with_params
 from jaxdem.simulate import prepare, rollout
 
 CFG = os.path.join(os.path.dirname(__file__), "..", "configs", "grids")
@@ -60,6 +60,7 @@ def check_against_fd(fn, grad, values, tol=1e-4, floor=1e-6):
     return out
 
 
+@pytest.mark.validation
 def test_interface_mirrors_the_static_test(beam_srt):
     """The outputs are grid_statics.OUTPUTS' keys plus diagnostics, values0 the named
     parameters, the step count and dt fixed at set-up: a whole number of steps per sample,
@@ -75,6 +76,7 @@ def test_interface_mirrors_the_static_test(beam_srt):
                                                                              rel=1e-12)
 
 
+@pytest.mark.validation
 def test_srt_agrees_with_the_static_solution(beam_srt):
     """SRT force at 1 % and the fitted stiffness against the linear static solution
     (grid_statics), which the driver reproduces to 0.001 % on this grid (results/statics.md).
@@ -91,6 +93,7 @@ def test_srt_agrees_with_the_static_solution(beam_srt):
         assert float(out[k]) == pytest.approx(float(ref[k]), rel=1e-3), k
 
 
+@pytest.mark.validation
 def test_srt_gradient_matches_finite_differences_beam(beam_srt):
     """Reverse mode through the whole SRT (nested checkpointing): d F(1 %) / d each beam
     parameter against central differences, relative error <= 1e-4 (float64)."""
@@ -103,6 +106,7 @@ def test_srt_gradient_matches_finite_differences_beam(beam_srt):
         assert err <= 1e-4, (k, float(grad[k]), fd, err)
 
 
+@pytest.mark.validation
 def test_srt_gradient_matches_finite_differences_pb():
     """Forward mode (a tangent per parameter) through the whole SRT of the parallel-bonded
     grid, for the fitted stiffness: each PB parameter against central differences, relative
@@ -117,6 +121,7 @@ def test_srt_gradient_matches_finite_differences_pb():
         assert err <= 1e-4, (k, float(grad[k]), fd, err)
 
 
+@pytest.mark.validation
 def test_local_damping_derivative_diverges(beam_srt):
     """The driver's local damping (-alpha |F| sign(v)) on the same path: the forward-mode
     derivative of F(1 %) wrt E through the whole SRT grows without bound (measured 4.8e+34
@@ -133,6 +138,7 @@ def test_local_damping_derivative_diverges(beam_srt):
     assert not np.isfinite(float(tangent)) or abs(float(tangent)) > 1e3 * scale
 
 
+@pytest.mark.validation
 def test_nested_rollout_is_the_plain_rollout_with_less_memory():
     """rollout with segments (nested checkpointing) and hoisted invariant leaves gives the
     plain scan's state to the last bit and its gradient to round-off; reverse mode then
@@ -155,7 +161,7 @@ def test_nested_rollout_is_the_plain_rollout_with_less_memory():
                                  bond_params=(p,), dt=2e-8, velocity_time="half"))
 
     def force(e, **kw):
-        s = s0.replace(bond_params=(p.replace(emod=e),))
+        s = with_params(s0, "rib", emod=e)
         s, _ = rollout(sc, s, 400, guard=False, **kw)
         return -s.bodies.force[-1, 0]
 

@@ -10,12 +10,14 @@ from jaxdem.contacts.bonds import ParallelBondParams
 from jaxdem.dynamics.step import make_step
 from jaxdem.grid import generate_grid_set, load_grid_config
 from jaxdem.procedures.grid_tests import grid_system, load_test_setup, srt
-from jaxdem.scene import (BondInteraction, PairInteraction, Scene, linear_params, make_system)
+from jaxdem.contacts import linear_params
+from jaxdem.scene import BondInteraction, PairInteraction, Scene, make_system
 from jaxdem.simulate import Simulation, prepare
 
 CFG = "configs/grids/ss20_beam.toml"
 
 
+@pytest.mark.validation
 def test_bonded_pairs_get_no_unbonded_contact():
     grid = generate_grid_set(load_grid_config("configs/grids/ss20_pb.toml", "srt"))
     n = grid.n_balls

@@ -5,8 +5,10 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 
+@pytest.mark.validation
 def test_compress_cli_small(tmp_path):
     cfg = tmp_path / "c.toml"
     cfg.write_text("[compress]\nn_grains = 60\ntarget_porosity = 0.5\nrelax_steps = 500\n")

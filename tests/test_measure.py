@@ -13,8 +13,8 @@ from jaxdem.dynamics.forces import contact_forces
 from jaxdem.measure import (Regions, average, axial_radial, lens_volume, mean_stress,
                             measure_regions, vessel_regions)
 from jaxdem.neighbors.pairs import PairList
-from jaxdem.scene import (BondInteraction, PairInteraction, Scene, hill_params, linear_params,
-                          make_system)
+from jaxdem.contacts import hill_params, linear_params
+from jaxdem.scene import BondInteraction, PairInteraction, Scene, make_system
 from jaxdem.simulate import Simulation
 from jaxdem.validation import ConfigError
 
@@ -264,6 +264,7 @@ def test_coordination_chain(chain):
 # ---------------------------------------------------------------------------------------
 # 5. a loaded packing
 
+@pytest.mark.validation
 def test_packing_compressive_and_vmap():
     """120 grains grown 15 % in a walled box, 300 damped steps: the mean stress in the
     vessel spheres is finite and compressive, the porosity in (0, 1); a vmapped batch of

@@ -5,6 +5,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from jaxdem.contacts.geometry import PairHistory
 from jaxdem.neighbors.pairs import PairList, brute_force_pairs, remap_history
@@ -26,6 +27,7 @@ def _contacts(sim):
     return got, set(brute_force_pairs(x, r))
 
 
+@pytest.mark.validation
 def test_pairs_match_brute_force_through_motion_and_overflow():
     # dense, loaded packing: radii grown 20 % over a random cloud -> many overlaps
     sc, s = packing(n=300, porosity=0.68, shrink=1.2, velocity=0.5, seed=3)
@@ -66,6 +68,7 @@ def test_remap_history_follows_pair_identity():
     np.testing.assert_array_equal(np.asarray(new.history.moisture), [1, 0, 2, 0, 0])
 
 
+@pytest.mark.validation
 def test_rebuild_every_step_gives_the_same_trajectory():
     """Frictional packing with shear history: a rebuild forced before every step must not
     change anything beyond round-off (summation order of the pair list changes)."""
@@ -84,6 +87,7 @@ def test_rebuild_every_step_gives_the_same_trajectory():
     assert b.rebuilds >= 300
 
 
+@pytest.mark.validation
 def test_wet_bridges_stay_in_the_contact_range_list_until_they_rupture():
     """A wet list is searched at contact range only; the bridges made by make_wet are merged
     in by identity. Spread the packing so that > 100 bridges lie beyond contact range + skin:
@@ -123,6 +127,7 @@ def test_wet_bridges_stay_in_the_contact_range_list_until_they_rupture():
     assert state(sim)[1] == wet0
 
 
+@pytest.mark.validation
 def test_near_wall_list_gives_the_trajectory_of_every_body_against_every_wall():
     """Walls are evaluated only against the bodies within reach of them (Simulation's near-wall
     list). Frictional walls (shear history in play) start 3 skins away from a resting cloud

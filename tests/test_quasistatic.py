@@ -18,11 +18,12 @@ import pytest
 
 from jaxdem import validation as V
 from jaxdem.bodies import box_walls, make_spheres
-from jaxdem.dynamics.control import make_control
+from jaxdem.dynamics.controllers import init_controls
 from jaxdem.procedures import grid_tests as GT
 from jaxdem.procedures import quasistatic as QS
 from jaxdem.procedures import triaxial as T
-from jaxdem.scene import PairInteraction, Scene, TimestepPolicy, hill_params, make_system
+from jaxdem.contacts import hill_params
+from jaxdem.scene import PairInteraction, Scene, TimestepPolicy, make_system
 
 ROOT = os.path.join(os.path.dirname(__file__), "..", "configs")
 AG_DRY = os.path.join(ROOT, "triaxial", "ag_dry.toml")
@@ -102,8 +103,9 @@ def _specimen(n_members, d=0.017):
     b = make_spheres(x, 0.5 * d, density=2650.0, young=29e9, poisson=0.15)
     walls = box_walls(x.min(0) - 0.5 * d, x.max(0) + 0.5 * d, emod=5e8)
     sc = Scene((PairInteraction("gg", "hill"),), (-0.2,) * 3, (0.2,) * 3, skin=1e-3,
-               timestep=TimestepPolicy("fixed"), servo=True)
-    s = make_system(sc, b, walls, (hill_params(),), dt=1e-6, control=make_control(walls))
+               timestep=TimestepPolicy("fixed"), controls=("servo", "platens", "calm"))
+    s = make_system(sc, b, walls, (hill_params(),), dt=1e-6,
+                    control=init_controls(walls, sc.controls))
     return sc, jax.tree_util.tree_map(lambda a: jnp.stack([a] * n_members), s)
 
 

@@ -84,6 +84,7 @@ def made(tmp_path_factory):
 
 # -- atomic checkpoints ---------------------------------------------------------------------
 
+@pytest.mark.validation
 def test_a_failed_write_keeps_the_previous_checkpoint(tmp_path, monkeypatch):
     """A checkpoint write that fails half-way (here: the disk fills while the records are
     written) leaves the previous checkpoint whole and loadable, and no partial file; saving
@@ -145,6 +146,7 @@ def test_load_tree_refuses_another_precision_or_layout(tmp_path):
 
 # -- interruptions and resumes --------------------------------------------------------------
 
+@pytest.mark.validation
 def test_ctrl_c_during_genesis_saves_and_resumes_to_the_same_material(made, tmp_path):
     """`jaxdem genesis` in its own process, Ctrl-C during the calm phase: exit 130, a
     checkpoint and a message naming --resume. A resume with an edited config is refused
@@ -156,8 +158,8 @@ def test_ctrl_c_during_genesis_saves_and_resumes_to_the_same_material(made, tmp_
                              "--out", str(out), "--checkpoint-every", "1000"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     try:
-        for line in proc.stdout:                  # the first progress line: the loop runs
-            if "] calm" in line:
+        for line in proc.stderr:                  # the first progress line: the loop runs
+            if "small calm:" in line:
                 proc.send_signal(signal.SIGINT)
                 break
         _, err = proc.communicate(timeout=600)
@@ -199,9 +201,10 @@ def test_an_edited_config_is_named_when_resume_refuses_it(made, tmp_path, capsys
         f"code.source_sha256: saved {'0' * 64!r}, now {saved['code']['source_sha256']!r}"]
 
 
+@pytest.mark.validation
 def test_a_study_refuses_a_case_edited_after_it_ran(made, tmp_path, capsys):
     """A finished study rerun after editing a case's confinement is refused with the field
-    named (it used to print the old case as if new); --force reuses it and records that;
+    named (not printed as if it were the case that ran); --force reuses it and records that;
     the untouched case is still read back."""
     for name, pc in (("a", "2.0e5"), ("b", "2.5e5")):
         (tmp_path / f"{name}.toml").write_text(CASE_TOML.format(name=name, pc=pc,
@@ -327,8 +330,8 @@ def test_a_grid_test_out_of_steps_exits_3_with_its_state(tmp_path, capsys):
 
 
 def test_a_study_runs_each_case_at_its_own_precision(tmp_path, monkeypatch):
-    """A study mixing float32 and float64 materials sets each case's precision (it used to
-    take the first case's for all) and restores the caller's afterwards."""
+    """A study mixing float32 and float64 materials sets each case's precision (not the
+    first case's for all) and restores the caller's afterwards."""
     from jaxdem.procedures import study as S
     for prec in ("float32", "float64"):
         (tmp_path / f"{prec}.toml").write_text(SMALL_TOML.replace(

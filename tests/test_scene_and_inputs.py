@@ -10,8 +10,8 @@ import pytest
 from jaxdem.bodies import box_walls, make_spheres, make_walls
 from jaxdem.dynamics.step import make_step
 from jaxdem.io.hdf5 import load_tree, save_tree
-from jaxdem.scene import (PairInteraction, Scene, TimestepPolicy, hill_params, linear_params,
-                          make_system)
+from jaxdem.contacts import hill_params, linear_params
+from jaxdem.scene import PairInteraction, Scene, TimestepPolicy, make_system, with_params
 from jaxdem.simulate import InstabilityError, Simulation, prepare
 from jaxdem.validation import ConfigError
 
@@ -22,6 +22,7 @@ def _hlo(sc, s):
     return jax.jit(make_step(sc)).lower(prepare(sc, s)).as_text(debug_info=True)
 
 
+@pytest.mark.validation
 def test_scene_traces_only_its_kernels():
     sc, s = two_spheres(5e-3, 5e-3, 1e-4)
     dry = _hlo(sc, s)
@@ -95,6 +96,7 @@ def test_body_escaping_every_wall_is_reported():
     assert err.value.body in (0, 1)
 
 
+@pytest.mark.validation
 def test_hdf5_roundtrip_is_bit_exact_and_resume_continues(tmp_path):
     sc, s = packing(n=40, porosity=0.72, shrink=1.02, seed=4, dt=1e-6)
     sim = Simulation(sc, s)
@@ -140,3 +142,42 @@ def test_walls_carry_the_linear_ball_facet_law_and_report_stress():
     area = 2 * np.pi * 0.03 * 2 * float(w.half_height[0])
     assert float(w.cylinder_stress()[0]) == pytest.approx(-f / area, rel=1e-6)
     assert float(w.plane_kn[0]) == pytest.approx(kn, rel=1e-12)
+
+
+def test_params_are_keyed_by_interaction_name_and_set_by_name():
+    """System.params is {interaction name: params}; with_params sets fields by name on one
+    System or a batch (a scalar reaches every member), checks concrete values with the
+    law's own rules and takes traced ones as they are."""
+    sc, s = two_spheres(5e-3, 5e-3, 1e-4)
+    assert set(s.params) == {"gg"}
+    s2 = with_params(s, "gg", fric=0.6)
+    assert float(s2.params["gg"].fric) == 0.6 and float(s.params["gg"].fric) == 0.4
+    batch = jax.tree_util.tree_map(lambda a: jnp.stack([a] * 3), s)
+    fric = with_params(batch, "gg", fric=0.6).params["gg"].fric
+    assert fric.shape == (3,) and np.all(np.asarray(fric) == 0.6)
+    per = with_params(batch, "gg", fric=jnp.array([0.1, 0.2, 0.3])).params["gg"].fric
+    assert np.array_equal(np.asarray(per), [0.1, 0.2, 0.3])
+    assert float(jax.jit(lambda mu: with_params(s, "gg", fric=mu).params["gg"].fric)(0.7)) == 0.7
+    with pytest.raises(ConfigError, match=r"gg\.fric must lie in \[0"):
+        with_params(s, "gg", fric=-1.0)
+    with pytest.raises(ConfigError, match="no interaction 'xx'"):
+        with_params(s, "xx", fric=0.1)
+    with pytest.raises(ConfigError, match="has no field"):
+        with_params(s, "gg", mu=0.1)
+    with pytest.raises(ConfigError, match="one entry per interaction"):
+        make_system(sc, s.bodies, params={"other": hill_params()})
+    with pytest.raises(ConfigError, match=r"params\['gg'\] must be HillParams"):
+        make_system(sc, s.bodies, params={"gg": linear_params(1e8)})
+
+
+def test_the_engine_names_no_contact_law():
+    """Laws are found through the registry only: scene.py and dynamics/forces.py name none."""
+    import inspect
+
+    from jaxdem import scene
+    from jaxdem.contacts.registry import BOND_LAWS, PAIR_LAWS
+    from jaxdem.dynamics import forces
+    for mod in (scene, forces):
+        src = inspect.getsource(mod)
+        for name in (*PAIR_LAWS, *BOND_LAWS):
+            assert f'"{name}"' not in src and f"'{name}'" not in src, (mod.__name__, name)

@@ -13,7 +13,7 @@ from jaxdem.contacts.bonds import BeamParams, ParallelBondParams
 from jaxdem.grid import generate_grid_set
 from jaxdem.procedures import grid_statics as GS
 from jaxdem.procedures import grid_tests as GT
-from jaxdem.scene import BondInteraction, Scene, TimestepPolicy, make_system
+from jaxdem.scene import BondInteraction, Scene, TimestepPolicy, make_system, with_params
 
 CFG = os.path.join(os.path.dirname(__file__), "..", "configs", "grids")
 R = 1e-3
@@ -88,6 +88,7 @@ def test_beam_cantilever_is_exact_timoshenko(axis):
     assert float(sol.q[-1, rot]) == pytest.approx(sign * f * ell**2 / (2 * e * i), rel=1e-9)
 
 
+@pytest.mark.validation
 def test_unconverged_solve_is_flagged_and_raises():
     """maxiter = 2 leaves a residual far above the tolerance: solve_checked raises (it reads
     StaticSolution.converged); the iteration count of the full solve is more than 2."""
@@ -110,7 +111,7 @@ def test_chain_gradient_is_the_series_spring_derivative():
     sc, s, presc, ld = chain_problem("pbond", p, prescribed_tip=[d, 0, 0, 0, 0, 0])
 
     def force(radius):
-        traced = s.replace(bond_params=(p.replace(radius=radius),))
+        traced = with_params(s, "rib", radius=radius)
         return -S.solve_linear_static(sc, traced, S.free_dofs(s), presc, ld).force[-1, 0]
 
     g = jax.jit(jax.grad(force))(rb)
@@ -153,6 +154,7 @@ def test_traced_bond_params_equal_the_generators(static_srt):
 
 
 @pytest.mark.parametrize("name", SRT_GRIDS)
+@pytest.mark.validation
 def test_static_srt_matches_the_dynamic_test(static_srt, name):
     """The dynamic SRT (clamp pulled at 0.1 m/s, damped, read at 1 %) against the linear
     static solve of the same clamps: F at 1 % within 0.1 % (measured: 0.02 % PB, < 0.01 %
@@ -170,6 +172,7 @@ def test_static_srt_matches_the_dynamic_test(static_srt, name):
 
 
 @pytest.mark.parametrize("name", SRT_GRIDS)
+@pytest.mark.validation
 def test_srt_gradient_matches_central_differences(static_srt, name):
     """Implicit gradients (cg's adjoint) of the static SRT force wrt every named parameter
     against central differences of the same static model. Step h = 1e-4 p: truncation

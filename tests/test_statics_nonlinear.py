@@ -14,7 +14,7 @@ from jaxdem.contacts.bonds import BeamParams
 from jaxdem.grid import generate_grid_set
 from jaxdem.procedures import grid_statics as GS
 from jaxdem.procedures import grid_tests as GT
-from jaxdem.scene import BondInteraction, Scene, TimestepPolicy, make_system
+from jaxdem.scene import BondInteraction, Scene, TimestepPolicy, make_system, with_params
 
 jax.config.update("jax_enable_x64", True)
 
@@ -66,6 +66,7 @@ def chain():
     return sc, s, solver
 
 
+@pytest.mark.validation
 def test_pure_bending_of_a_chain_is_the_polygon_arc(chain):
     """A tip moment M bends every bond by phi = M / K_b with no force (each ball balances M
     in and out), so the exact large-rotation solution is a polygon: ball i turned by i phi,
@@ -105,6 +106,7 @@ def test_nonlinear_chain_reduces_to_the_linear_solve_at_small_load(chain):
                                rtol=1e-6)
 
 
+@pytest.mark.validation
 def test_unconverged_nonlinear_solve_is_flagged_and_raises(chain):
     """One Newton iteration cannot reach 1e-10 on the large-rotation chain: converged False,
     the residual reported, and the host wrapper raises."""
@@ -127,10 +129,8 @@ def test_chain_implicit_gradient_matches_central_differences(chain):
     of this chain). Slow: the reverse-mode compilation of the non-linear solve."""
     sc, s, solver = chain
     free = S.free_dofs(s)
-    p0 = s.bond_params[0]
-
     def system(e, b):
-        return s.replace(bond_params=(p0.replace(young=e * jnp.ones(N), width=b * jnp.ones(N)),))
+        return with_params(s, "rib", young=e * jnp.ones(N), width=b * jnp.ones(N))
 
     def implicit(e, b, fy):
         sol = S.solve_nonlinear_static(sc, system(e, b), free, None, tip_load(TIP, fy), 1e-11)

@@ -18,11 +18,12 @@ import pytest
 from jaxdem import validation as V
 from jaxdem.bodies import box_walls, make_spheres
 from jaxdem.contacts.hill import WET
-from jaxdem.dynamics.control import control_strain, make_control
+from jaxdem.dynamics.controllers import control_strain, init_controls
 from jaxdem.dynamics.step import make_step
 from jaxdem.procedures import genesis as G
 from jaxdem.procedures import triaxial as T
-from jaxdem.scene import PairInteraction, Scene, TimestepPolicy, hill_params, make_system
+from jaxdem.contacts import hill_params
+from jaxdem.scene import PairInteraction, Scene, TimestepPolicy, make_system
 
 from helpers import stand_in_case
 from test_genesis import small_config
@@ -60,9 +61,10 @@ def _platens_on_z(**control):
     b = make_spheres(np.zeros((1, 3)), [0.005], density=2650.0, young=29e9, poisson=0.15)
     walls = box_walls(np.full(3, -0.05), np.full(3, 0.05), emod=5e8)
     sc = Scene((PairInteraction("gg", "hill"),), (-0.1,) * 3, (0.1,) * 3, skin=1e-3,
-               timestep=TimestepPolicy("fixed"), servo=True)
-    c = make_control(walls, target=1.0, active=False).replace(
-        strain_on=jnp.array([False, False, True]), rate=jnp.asarray(10.0), **control)
+               timestep=TimestepPolicy("fixed"), controls=("servo", "platens"))
+    c = init_controls(walls, sc.controls, servo=dict(target=1.0, active=False))
+    c["platens"] = c["platens"].replace(strain_on=jnp.array([False, False, True]),
+                                        rate=jnp.asarray(10.0), **control)
     s = make_system(sc, b, walls, (hill_params(),), dt=1e-5, control=c)
     return s, jax.jit(lambda s: make_step(sc)(s)[0])
 
@@ -93,7 +95,8 @@ def test_a_schedule_of_targets_advances_on_the_device():
     rows = []
     for _ in range(200):
         s = step(s)
-        rows.append((float(control_strain(s)[2]), int(s.control.step_stage), int(s.control.stage)))
+        rows.append((float(control_strain(s)[2]), int(s.control["platens"].step_stage),
+                     int(s.control["platens"].stage)))
     eps, ran, now = (np.asarray(v) for v in zip(*rows))
     k = int(np.argmax(ran == 1))                         # first step run in stage 1
     assert abs(eps[k - 1] + 0.01) < 1e-12 and ran[k - 1] == 0 and now[k - 1] == 1
@@ -103,6 +106,7 @@ def test_a_schedule_of_targets_advances_on_the_device():
 
 # -- the test on the small material -------------------------------------------------------------
 
+@pytest.mark.validation
 def test_stages_end_on_their_strains_under_the_confinement(dry_run):
     """Each stage ends on its target axial strain (within tol_strain of the increment) with
     the lateral servo near P_c; strains were zeroed at the start of loading."""
@@ -128,6 +132,7 @@ def test_stages_end_on_their_strains_under_the_confinement(dry_run):
     assert -tr["sigma_d"][peak, 0] > 0.1 * TEST.confinement
 
 
+@pytest.mark.validation
 def test_resilient_modulus_matches_the_trace(dry_run):
     """analyse() against an independent recomputation from the per-step trace: the secant
     from the peak to the zero-deviator crossing (linear interpolation between the two steps
@@ -288,6 +293,7 @@ def test_analysis_reports_an_optional_quantity_unavailable_instead_of_failing(tm
         assert len(paths) == 2 and all(os.path.getsize(p) > 0 for p in paths)
 
 
+@pytest.mark.validation
 def test_wetting_bridges_the_close_pairs_and_later_contacts_stay_dry(material):
     """make_wet at the start wets exactly the pairs within the gap (counted here from the
     positions); no bridge is created later; suction is traced only in the wet scene."""
@@ -308,6 +314,7 @@ def test_wetting_bridges_the_close_pairs_and_later_contacts_stay_dry(material):
     assert T.analyse(tri.trace(), rec)["wet_bridges_start"] == expect
 
 
+@pytest.mark.validation
 def test_test_inputs_are_traced_per_member(material):
     """Two specimens with different confinement, suction, strain rate and cycle strain run
     as one vmapped program, each on its own targets; the dry one holds no bridge."""
@@ -328,6 +335,7 @@ def test_test_inputs_are_traced_per_member(material):
     assert tri.sim.batched
 
 
+@pytest.mark.validation
 def test_checkpoint_resume_is_bit_exact(material, tmp_path):
     """Interrupt in the middle of loading, save, restore into a fresh driver and finish: the
     records and the per-step trace equal those of an uninterrupted run bit for bit."""
@@ -357,6 +365,7 @@ def test_bad_test_input_names_the_field(change, field):
         dataclasses.replace(TEST, **change)
 
 
+@pytest.mark.validation
 def test_suction_on_a_dry_scene_is_refused(material):
     scene, systems = _specimens(material, wet=False)
     with pytest.raises(V.ConfigError, match="not declared wet"):
@@ -377,6 +386,7 @@ check_every = 250
 """
 
 
+@pytest.mark.validation
 def test_cli_triaxial_writes_results_summary_and_figures(material, tmp_path, capsys):
     """`jaxdem triaxial CONFIG --out DIR` from a saved material: exit 0, results.h5 with the
     records, summary.json with the response; an unknown field is exit 2 naming it."""
@@ -401,6 +411,7 @@ STUDY_CASE = TRIAXIAL_TOML.replace('name = "small_dry"', 'name = "{name}"').repl
     "confinement = 2.0e5", "confinement = {pc}")
 
 
+@pytest.mark.validation
 def test_study_runs_cases_tables_gain_factor_and_resumes(material, tmp_path, capsys):
     """`jaxdem study CONFIG --out DIR`: every case, the summary table, a gain factor from
     the library function, results.h5 with every case; a second call reads the finished
@@ -447,6 +458,7 @@ def test_the_main_job_and_every_shipped_config_load():
         assert "jaxdem study configs/studies/ag.toml" in fh.read()
 
 
+@pytest.mark.validation
 def test_seating_that_stalls_is_reported_not_hidden(material):
     """An unreachable seat_aratio: after seat_n_lim steps with the servo within eps_P the
     test loads anyway and records the phase as unconverged; with the servo off target

@@ -15,11 +15,12 @@ import numpy as np
 import pytest
 
 from jaxdem.bodies import box_walls, make_spheres
-from jaxdem.dynamics.control import make_control
+from jaxdem.dynamics.controllers import init_controls
 from jaxdem.dynamics.integrate import viscous_damping
 from jaxdem.dynamics.step import restart
 from jaxdem.procedures import triaxial_grad as TG
-from jaxdem.scene import PairInteraction, Scene, TimestepPolicy, hill_params, make_system
+from jaxdem.contacts import hill_params
+from jaxdem.scene import PairInteraction, Scene, TimestepPolicy, make_system
 
 E0, MU0, P_C = 29e9, 0.4, 2e5
 CFG = TG.GradCycleConfig(confinement=P_C, cycle_strain=1e-3, strain_rate=2.0, dt=5e-6,
@@ -40,8 +41,9 @@ def fcc_specimen(cells=(2, 2, 2), radius=0.01, jitter=2e-3, seed=0):
     walls = box_walls(lo, hi, emod=5e8)
     size = hi - lo
     sc = Scene((PairInteraction("gg", "hill"),), tuple(lo - size), tuple(hi + size), skin=2e-3,
-               timestep=TimestepPolicy("fixed"), servo=True, viscous_damping=True)
-    ctl = make_control(walls, target=P_C, active=True, v_lim=0.1)
+               timestep=TimestepPolicy("fixed"), controls=("servo", "platens"),
+               viscous_damping=True)
+    ctl = init_controls(walls, sc.controls, servo=dict(target=P_C, active=True, v_lim=0.1))
     s = make_system(sc, b, walls, (hill_params(fric=MU0),), dt=CFG.dt, control=ctl,
                     velocity_time="half")
     return sc, s
@@ -88,6 +90,7 @@ def test_frame_damping_cancels_the_drag_of_a_body_moving_with_the_frame():
     np.testing.assert_allclose(np.asarray(f_rest + f_frame), np.asarray(f_frame), atol=1e-12 * scale)
 
 
+@pytest.mark.validation
 def test_resilient_modulus_derivatives_match_central_differences(specimen):
     """d MR / dE and d MR / d mu by forward mode (jvp) and by reverse mode (grad through the
     checkpointed scan) against central differences at h = 1e-5 relative, with the

@@ -8,7 +8,8 @@ import pytest
 from jaxdem.bodies import make_spheres
 from jaxdem.contacts.hill import RUPTURED, WET
 from jaxdem.procedures.moisture import make_wet
-from jaxdem.scene import PairInteraction, Scene, TimestepPolicy, linear_params, make_system
+from jaxdem.contacts import linear_params
+from jaxdem.scene import PairInteraction, Scene, TimestepPolicy, make_system
 from jaxdem.simulate import Simulation
 
 from helpers import hertz_closed_form, two_spheres
@@ -186,7 +187,7 @@ def test_full_step_velocities_start_a_harmonic_contact_at_second_order():
 
 def test_full_step_start_of_a_fall_from_rest_is_exact_and_fixed_dofs_keep_their_velocity():
     """Under gravity from rest at t = 0 (no velocity given: v(0) = 0) leapfrog started at
-    v(-1/2) = +g dt/2 is exact, z(n) = z0 - g (n dt)^2 / 2 (the old start gave
+    v(-1/2) = +g dt/2 is exact, z(n) = z0 - g (n dt)^2 / 2 (a start at v(-1/2) = 0 gives
     -g dt^2 n(n+1)/2). A fixed ball given its prescribed velocity keeps it: the half kick
     skips fixed dofs. A bad velocity_time names the field and the choices."""
     g, dt = 9.81, 1e-4

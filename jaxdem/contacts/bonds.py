@@ -31,9 +31,12 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
+from jaxdem import validation as V
 from jaxdem.tree import pytree
 from jaxdem.contacts.geometry import safe_norm, tangential
+from jaxdem.contacts.law import BondLaw, check_fields
 
 
 @pytree
@@ -184,3 +187,23 @@ def bond_update(geom, omega1, omega2, state: BondState, k: BondStiffness, dt):
     new = BondState(fn, fs, mt, mb, t1, state.broken)
     return (jnp.where(valid, force, 0.0), jnp.where(valid, moment, 0.0), new,
             jnp.where(intact, strain, 0.0))
+
+
+def _strength(name, value):
+    # an infinite strength is the unbreakable default
+    V.check_range(name, np.where(np.isinf(value), 1.0, value), lo=0.0, lo_open=True)
+
+
+PBOND_RULES = {"emod": V.check_positive, "krat": V.check_positive, "radius": V.check_positive,
+               "tensile": _strength, "shear": _strength,
+               "beta": lambda n, v: V.check_range(n, v, 0.0, 1.0)}
+BEAM_RULES = {"young": V.check_positive, "poisson": V.check_poisson, "width": V.check_positive,
+              "height": V.check_positive, "length": V.check_positive}
+
+PBOND = BondLaw(params=ParallelBondParams, reads=("radius",),
+                check=lambda p, where="pbond": check_fields(p, where, PBOND_RULES),
+                stiffness=lambda b1, b2, p: parallel_bond_stiffness(p, b1["radius"], b2["radius"]),
+                breaks=parallel_bond_breaks)
+BEAM = BondLaw(params=BeamParams, reads=(),
+               check=lambda p, where="beam": check_fields(p, where, BEAM_RULES),
+               stiffness=lambda b1, b2, p: beam_stiffness(p))

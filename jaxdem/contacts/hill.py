@@ -23,9 +23,11 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from jaxdem import validation as V
 from jaxdem.tree import pytree
 from jaxdem.contacts.geometry import (ContactResult, PairHistory, safe_pow, safe_sqrt,
                                       shear_energy, shear_update, tangential)
+from jaxdem.contacts.law import PairLaw, check_fields
 
 DRY, RUPTURED, WET = 0, 1, 2
 
@@ -38,6 +40,21 @@ class HillParams:
     suction: jax.Array
     damp: jax.Array
     rupture: jax.Array
+
+
+RULES = {"fric": V.check_nonnegative, "suction": V.check_nonnegative,
+         "damp": lambda n, v: V.check_range(n, v, 0.0, 1.0), "rupture": V.check_positive}
+
+
+def check(p: HillParams, where="hill"):
+    check_fields(p, where, RULES)
+
+
+def hill_params(fric=0.4, suction=0.0, damp=0.0, rupture=2.0, dtype=jnp.float64) -> HillParams:
+    a = lambda v: jnp.asarray(v, dtype)
+    p = HillParams(a(fric), a(suction), a(damp), a(rupture))
+    check(p)
+    return p
 
 
 def hertz_coefficients(r1, r2, e1, e2, nu1, nu2):
@@ -134,3 +151,14 @@ def hill_contact(geom, hist: PairHistory, r1, r2, e1, e2, nu1, nu2, m1, m2, para
     return ContactResult(force=force, active=active, history=PairHistory(fs, moisture),
                          stiffness_n=kn_dt, stiffness_s=ks_dt, strain=strain, slip=slip,
                          damping=damping, moisture_power=moisture_power)
+
+
+def evaluate(geom, hist, body1, body2, params, dt, inter, near_gap, estimate):
+    return hill_contact(geom, hist, body1["radius"], body2["radius"], body1["young"],
+                        body2["young"], body1["poisson"], body2["poisson"], body1["mass"],
+                        body2["mass"], params, dt, wet=inter.wet, dashpot=inter.dashpot,
+                        near_gap=near_gap, estimate=estimate)
+
+
+LAW = PairLaw(params=HillParams, check=check, reads=("radius", "young", "poisson", "mass"),
+              evaluate=evaluate, switches=("wet", "dashpot"))

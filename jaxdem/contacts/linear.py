@@ -13,8 +13,10 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from jaxdem import validation as V
 from jaxdem.tree import pytree
 from jaxdem.contacts.geometry import ContactResult, PairHistory, shear_energy, shear_update
+from jaxdem.contacts.law import PairLaw, check_fields
 
 
 @pytree
@@ -23,6 +25,20 @@ class LinearParams:
     emod: jax.Array
     krat: jax.Array
     fric: jax.Array
+
+
+RULES = {"emod": V.check_nonnegative, "krat": V.check_nonnegative, "fric": V.check_nonnegative}
+
+
+def check(p: LinearParams, where="linear"):
+    check_fields(p, where, RULES)
+
+
+def linear_params(emod, krat=0.0, fric=0.0, dtype=jnp.float64) -> LinearParams:
+    a = lambda v: jnp.asarray(v, dtype)
+    p = LinearParams(a(emod), a(krat), a(fric))
+    check(p)
+    return p
 
 
 def linear_stiffness(r1, r2, emod, krat, facet: bool = False):
@@ -56,3 +72,18 @@ def linear_contact(geom, hist: PairHistory, r1, r2, params: LinearParams, dt,
                          stiffness_n=jnp.where(near, kn, 0.0), stiffness_s=jnp.where(near, ks, 0.0),
                          strain=strain, slip=jnp.where(active, slip, 0.0), damping=zero,
                          moisture_power=zero)
+
+
+def evaluate(geom, hist, body1, body2, params, dt, inter, near_gap, estimate):
+    return linear_contact(geom, hist, body1["radius"], body2["radius"], params, dt,
+                          near_gap=near_gap)
+
+
+def facet_contact(geom, hist, radius, emod, krat, fric, dt, near_gap):
+    """Ball-facet slots (piece 1 the wall, piece 2 the ball of `radius`), wall properties
+    per slot."""
+    return linear_contact(geom, hist, radius, radius, LinearParams(emod, krat, fric), dt,
+                          facet=True, near_gap=near_gap)
+
+
+LAW = PairLaw(params=LinearParams, check=check, reads=("radius",), evaluate=evaluate)

@@ -9,10 +9,9 @@ import jax
 import jax.numpy as jnp
 
 from jaxdem.contacts.geometry import ContactGeometry, PairHistory, ball_ball, safe_norm
-from jaxdem.contacts.hill import hill_contact
-from jaxdem.contacts.linear import LinearParams, linear_contact
-from jaxdem.contacts.bonds import (beam_stiffness, bond_update, parallel_bond_breaks,
-                                   parallel_bond_stiffness)
+from jaxdem.contacts.bonds import bond_update
+from jaxdem.contacts.law import gather
+from jaxdem.contacts.registry import bond_law, pair_law, wall_contact
 from jaxdem.neighbors.pairs import PairList
 from jaxdem.tree import pytree
 
@@ -57,14 +56,9 @@ def pair_geometry(plist: PairList, b):
 def _pair_law(inter, params, plist: PairList, b, dt, near_gap, estimate=True):
     """Geometry and the law's result for every slot of a pair list: (g, ic, jc, valid, res)."""
     g, ic, jc, valid = pair_geometry(plist, b)
-    if inter.law == "hill":
-        res = hill_contact(g, plist.history, b.radius[ic], b.radius[jc], b.young[ic], b.young[jc],
-                           b.poisson[ic], b.poisson[jc], b.mass[ic], b.mass[jc], params, dt,
-                           wet=inter.wet, dashpot=inter.dashpot, near_gap=near_gap,
-                           estimate=estimate)
-    else:
-        res = linear_contact(g, plist.history, b.radius[ic], b.radius[jc], params, dt,
-                             near_gap=near_gap)
+    law = pair_law(inter.law)
+    res = law.evaluate(g, plist.history, gather(law, b, ic), gather(law, b, jc), params, dt,
+                       inter, near_gap, estimate)
     return g, ic, jc, valid, res
 
 
@@ -98,10 +92,8 @@ def _bond_law(inter, params, blist, b, dt):
     """Geometry, stiffness and the incremental update of every bond:
     (g, ic, jc, valid, k, f2, m2, state, strain)."""
     g, ic, jc, valid = pair_geometry(blist, b)
-    if inter.law == "pbond":
-        k = parallel_bond_stiffness(params, b.radius[ic], b.radius[jc])
-    else:
-        k = beam_stiffness(params)
+    law = bond_law(inter.law)
+    k = law.stiffness(gather(law, b, ic), gather(law, b, jc), params)
     f2, m2, state, strain = bond_update(g, b.omega[ic], b.omega[jc], blist.state, k, dt)
     return g, ic, jc, valid, k, f2, m2, state, strain
 
@@ -110,7 +102,7 @@ def _bond_contacts(inter, params, blist, b, dt):
     g, _, _, valid, k, f2, m2, state, strain = _bond_law(inter, params, blist, b, dt)
     if inter.breakable:
         with jax.named_scope("bond_strength"):
-            state = state.replace(broken=parallel_bond_breaks(state, params))
+            state = state.replace(broken=bond_law(inter.law).breaks(state, params))
     ks = jnp.maximum(k.ks1, k.ks2)
     k_t = k.kn + ks
     k_rot = k.kt + jnp.maximum(k.kb1, k.kb2)
@@ -166,13 +158,13 @@ def _cylinder_geometry(b, w, real=None):
 
 
 def _wall_contacts(geom, hist: PairHistory, b, emod, krat, fric, dt, near_gap):
-    """Linear ball-facet law on the (N, W) grid of ball-wall slots."""
+    """The ball-wall law (contacts/registry.py `wall_contact`) on the (N, W) grid of slots."""
     n_b, n_w = geom.gap.shape
     flat = jax.tree_util.tree_map(lambda a: a.reshape((n_b * n_w,) + a.shape[2:]), geom)
     h = jax.tree_util.tree_map(lambda a: a.reshape((n_b * n_w,) + a.shape[2:]), hist)
     r = jnp.broadcast_to(b.radius[:, None], (n_b, n_w)).reshape(-1)
-    p = LinearParams(*(jnp.broadcast_to(a[None], (n_b, n_w)).reshape(-1) for a in (emod, krat, fric)))
-    res = linear_contact(flat, h, r, r, p, dt, facet=True, near_gap=near_gap)
+    per_slot = (jnp.broadcast_to(a[None], (n_b, n_w)).reshape(-1) for a in (emod, krat, fric))
+    res = wall_contact(flat, h, r, *per_slot, dt, near_gap)
     unflat = lambda a: a.reshape((n_b, n_w) + a.shape[1:])
     return jax.tree_util.tree_map(unflat, res)
 
@@ -197,16 +189,16 @@ def evaluate_contacts(scene, system, dt):
     dtype = b.position.dtype
     sums = ContactSums.zeros(b.n, dtype)
     new_pairs = []
-    for inter, params, plist in zip(scene.interactions, system.params, system.pairs):
+    for inter, plist in zip(scene.interactions, system.pairs):
         with jax.named_scope(f"pair_{inter.law}"):
-            s, plist, _ = _pair_contacts(inter, params, plist, b, dt, scene.skin,
-                                         scene.timestep.mode == "auto")
+            s, plist, _ = _pair_contacts(inter, system.params[inter.name], plist, b, dt,
+                                         scene.skin, scene.timestep.mode == "auto")
         sums = sums + s
         new_pairs.append(plist)
     new_bonds = []
-    for inter, params, blist in zip(scene.bonds, system.bond_params, system.bonds):
+    for inter, blist in zip(scene.bonds, system.bonds):
         with jax.named_scope(f"bond_{inter.law}"):
-            s, blist = _bond_contacts(inter, params, blist, b, dt)
+            s, blist = _bond_contacts(inter, system.bond_params[inter.name], blist, b, dt)
         sums = sums + s
         new_bonds.append(blist)
     w = system.walls
@@ -292,12 +284,13 @@ def contact_forces(scene, system):
     b = system.bodies
     dt = jnp.zeros((), b.position.dtype)
     out = []
-    for inter, params, plist in zip(scene.interactions, system.params, system.pairs):
-        g, ic, jc, valid, res = _pair_law(inter, params, plist, b, dt, scene.skin,
-                                          scene.timestep.mode == "auto")
+    for inter, plist in zip(scene.interactions, system.pairs):
+        g, ic, jc, valid, res = _pair_law(inter, system.params[inter.name], plist, b, dt,
+                                          scene.skin, scene.timestep.mode == "auto")
         out.append(ContactForces(ic, jc, valid & res.active, res.force, g.point,
                                  jnp.maximum(-g.gap, 0.0)))
-    for inter, params, blist in zip(scene.bonds, system.bond_params, system.bonds):
+    for inter, blist in zip(scene.bonds, system.bonds):
+        params = system.bond_params[inter.name]
         # no strength check: at dt = 0 the state is the stored one, checked when it was made
         g, ic, jc, _, _, f2, _, _, _ = _bond_law(inter, params, blist, b, dt)
         out.append(ContactForces(ic, jc, g.valid & ~blist.state.broken, f2, g.point,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from jaxdem.dynamics.control import apply_controls
+from jaxdem.dynamics.controllers.registry import apply_controls, expelling
 from jaxdem.dynamics.forces import evaluate_contacts
 from jaxdem.dynamics.integrate import advance_motion, damping_forces, kinetic_energy
 from jaxdem.dynamics.timestep import auto_timestep
@@ -113,9 +113,7 @@ def make_step(scene):
         out = moved.replace(bodies=b, strain=sums.strain, stiffness=sums.stiffness, load=sums.load,
                             bond_strain=sums.bond_strain,
                             time=system.time + dt, step=system.step + 1, energy=e, dt_prev=dt)
-        if scene.servo:
-            with jax.named_scope("vessel_control"):
-                out = apply_controls(out)
+        out = apply_controls(scene, out)    # only the scene's controllers are traced
         return out.replace(dt=_next_dt(scene, out, out.bodies, sums.stiffness)), crossed
     return step
 
@@ -123,10 +121,11 @@ def make_step(scene):
 def stability_status(scene, system, crossed):
     """(code, body): the first problem found after a step, or (OK, -1). While a vessel is
     calming (the overlap-removal phase of genesis) grains may be expelled through its walls:
-    that is expected, and the procedure deletes them afterwards [memo §2.5, docs/model.md §6.1]."""
+    that is expected (a controller's `expelling`), and the procedure deletes them afterwards
+    [memo §2.5, docs/model.md §6.1]."""
     b = system.bodies
-    if scene.servo:
-        crossed = crossed & (system.control.calm_every == 0)
+    if scene.controls:
+        crossed = crossed & ~expelling(scene, system)
     finite = jnp.all(jnp.isfinite(b.position), 1) & jnp.all(jnp.isfinite(b.velocity), 1)
     lo = jnp.asarray(scene.domain_lo, b.position.dtype)
     hi = jnp.asarray(scene.domain_hi, b.position.dtype)

@@ -18,7 +18,8 @@ from jaxdem import validation as V
 from jaxdem.bodies import box_walls, make_spheres
 from jaxdem.bodies.vessel import servo_state, vessel_volume
 from jaxdem.procedures.packing import box_for_porosity, random_sequential
-from jaxdem.scene import PairInteraction, Scene, TimestepPolicy, hill_params, make_system
+from jaxdem.contacts import hill_params
+from jaxdem.scene import PairInteraction, Scene, TimestepPolicy, make_system
 from jaxdem.simulate import Simulation
 
 

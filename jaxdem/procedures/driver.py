@@ -3,8 +3,10 @@
 A procedure is a sequence of phases. Each phase is entered once (a pure change of every
 member's state), then runs compiled chunks of steps until its criterion holds for every
 member, tested on the host between chunks and only after at least one chunk (as PFC's
-`solve` cycles before it tests). Between chunks the driver records, prints progress and
-writes checkpoints; a phase still unconverged after n_lim steps saves the state and raises.
+`solve` cycles before it tests). Between chunks the driver records, writes checkpoints and
+calls the run's callbacks (jaxdem.callbacks: the progress display, writers), also at each
+phase end and at the end; a phase still unconverged after n_lim steps saves the state and
+raises.
 Subclasses say what the phases are and do; the loop, the records and their storage are here.
 
 Failures keep what was done. Every checkpoint is written atomically (the previous one stays
@@ -26,6 +28,7 @@ import time
 
 import numpy as np
 
+from jaxdem.callbacks import Hooks, as_hooks
 from jaxdem.simulate import InstabilityError
 
 
@@ -66,7 +69,8 @@ class PhaseDriver:
     `phases`, `_enter(name)`, `_criterion(name)` (a host function giving one bool per member,
     or None for a phase with nothing to run), `_chunk(name)`, `n_lim`, `_record()`,
     `_say(row, name, force)`, `_failure(name, row, path)` (the exception to raise) and
-    `save(path)`. Optional hooks: `_advance(n)`, `_leave(name)`."""
+    `save(path)`. Optional hooks: `_advance(n)`, `_leave(name)`. `_say` reports through
+    `_show(text)`, which the progress display shows (nothing without one)."""
 
     def _start_phases(self):
         """The loop's own state, at the first phase with nothing recorded."""
@@ -77,6 +81,7 @@ class PhaseDriver:
         self._prior = dict(rebuilds=0, reallocations=0)
         self._rebuilds0, self.earlier_s, self.resumed_from = 0, 0.0, None
         self.t0 = time.time()
+        self.hooks = Hooks()
 
     def counters(self):
         """Pair-list rebuilds and reallocations of the whole run (every process, every
@@ -97,7 +102,18 @@ class PhaseDriver:
         return int(np.asarray(self.sim.systems.step).max())
 
     def _advance(self, n):
-        self.sim.run(n)
+        self.sim.run(n, callbacks=self.hooks)
+
+    @property
+    def label(self):
+        """The run's name, as the progress display shows it."""
+        return getattr(self, "name", None) or getattr(getattr(self, "cfg", None), "name", None)
+
+    def _show(self, text, fraction=None):
+        """A status line (and the fraction of the run done, where known) for the display."""
+        self.hooks.status = text
+        if fraction is not None:
+            self.hooks.fraction = fraction
 
     def _leave(self, name):
         pass
@@ -142,12 +158,22 @@ class PhaseDriver:
         os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
         self.save(path)
 
-    def run(self, fail_path=None, until=None, max_steps=None):
+    def run(self, fail_path=None, until=None, max_steps=None, callbacks=None):
         """Run the phases in order. `until` (a phase name) stops once that phase is done;
         `max_steps` stops after that many steps in this call (an interruption: the state is
-        then whole, and `save` + a resumed driver continue exactly)."""
-        with deferred_sigint() as flag:
-            return self._run(flag, fail_path, until, max_steps)
+        then whole, and `save` + a resumed driver continue exactly). callbacks: host
+        functions called between chunks, at each phase end and at the end
+        (jaxdem.callbacks); a driver made with progress=True adds the progress display."""
+        self.hooks, _ = as_hooks(list(callbacks or ()), getattr(self, "progress", False),
+                                 self.label)
+        try:
+            with deferred_sigint() as flag:
+                out = self._run(flag, fail_path, until, max_steps)
+            self.hooks.end(self.sim)
+            return out
+        finally:
+            self.hooks.close()
+            self.hooks = Hooks()
 
     def _run(self, flag, fail_path, until, max_steps):
         last_ckpt = start = self._step
@@ -155,6 +181,7 @@ class PhaseDriver:
             if until is not None and self.phase > self.phases.index(until):
                 break
             name = self.phases[self.phase]
+            self.hooks.phase, self.hooks.status, self.hooks.fraction = name, None, None
             if not self.entered:
                 self._enter(name)
                 self.entered = True
@@ -202,6 +229,7 @@ class PhaseDriver:
                                        wall_s=self.elapsed(), rebuilds=total - self._rebuilds0))
             self._rebuilds0 = total
             self._after(name)
+            self.hooks.phase_done(self.sim, name)
             self.phase += 1
             self.entered = False
             if self.checkpoint:

@@ -34,7 +34,7 @@ import numpy as np
 from jaxdem import validation as V
 from jaxdem.bodies import GRAIN, GRID, box_walls, cylinder_vessel, make_spheres
 from jaxdem.bodies.vessel import stress_invariants, vessel_bounds, vessel_lengths, wall_stress
-from jaxdem.dynamics.control import make_control, servo_error
+from jaxdem.dynamics.controllers import init_controls, servo_error
 from jaxdem.dynamics.forces import contact_forces, pair_geometry
 from jaxdem.dynamics.step import average_ratio
 from jaxdem.dynamics.timestep import scale_group_mass
@@ -43,8 +43,9 @@ from jaxdem.measure import measure_regions, vessel_average_stress, vessel_region
 from jaxdem.procedures.driver import PhaseDriver
 from jaxdem.procedures.grading import Grading
 from jaxdem.procedures.packing import VesselShape, check_inside, grain_cloud, grid_exclusion_volume
-from jaxdem.scene import (BondInteraction, PairInteraction, Scene, TimestepPolicy, hill_params,
-                          linear_params, make_system)
+from jaxdem.contacts import hill_params, linear_params
+from jaxdem.scene import (BondInteraction, PairInteraction, Scene, TimestepPolicy, make_system,
+                          with_params)
 from jaxdem.simulate import ConvergenceError, Simulation, batched_criterion
 
 PHASES = ("calm", "relax", "confine", "embed", "finalize")
@@ -290,6 +291,11 @@ def _cloud(cfg, grid, seed):
                        mode=cfg.packing.exclusion, exclusion_volume=v_ex)
 
 
+# the vessel's controllers; the platens stay off here but their reference lengths (the
+# vessel's starting size) are part of the material the triaxial test starts from
+CONTROLS = ("servo", "platens", "calm")
+
+
 def make_scene(cfg: MaterialConfig, grid, d_min) -> Scene:
     shape = cfg.vessel.shape()
     lo, hi = shape.bounds()
@@ -304,7 +310,7 @@ def make_scene(cfg: MaterialConfig, grid, d_min) -> Scene:
     skin = cfg.skin if cfg.skin > 0 else 0.1 * d_min
     return Scene(tuple(inter), tuple(lo - margin), tuple(hi + margin), skin=skin,
                  timestep=TimestepPolicy("auto", safety=cfg.safety), local_damping=True,
-                 bonds=bonds, servo=True)
+                 bonds=bonds, controls=CONTROLS)
 
 
 def build(cfg: MaterialConfig, members=None, grid="make"):
@@ -333,19 +339,22 @@ def build(cfg: MaterialConfig, members=None, grid="make"):
     systems = []
     for m, (x, r, info) in zip(members, clouds):
         bodies = _bodies(cfg, grid, x, r, dtype)
-        params = [hill_params(fric=0.0, suction=0.0, damp=g.damp_h, dtype=dtype)]
-        bonds, bparams = (), ()
+        params = {"grain-grain": hill_params(fric=0.0, suction=0.0, damp=g.damp_h, dtype=dtype)}
+        bonds, bparams = {}, {}
         if grid is not None:
             from jaxdem.procedures.grid_tests import bond_params
             gc = grid.config
-            params.append(linear_params(gc.gs_emod, gc.gs_krat, gc.gs_fric, dtype=dtype))
+            params["grain-grid"] = linear_params(gc.gs_emod, gc.gs_krat, gc.gs_fric, dtype=dtype)
             # grid balls follow the grains in the body arrays
-            bonds, bparams = (grid.bonds.T + len(r),), (bond_params(grid, dtype=dtype)[1],)
-        control = make_control(walls, target=m.pressure, active=False, v_lim=cfg.packing.v_lim,
-                               alpha=cfg.packing.servo_alpha, gain_every=cfg.packing.gain_every,
-                               calm_every=0, dtype=dtype)
+            bonds = {"grid": grid.bonds.T + len(r)}
+            bparams = {"grid": bond_params(grid, dtype=dtype)[1]}
+        control = init_controls(walls, CONTROLS, dtype,
+                                servo=dict(target=m.pressure, active=False, v_lim=cfg.packing.v_lim,
+                                           alpha=cfg.packing.servo_alpha,
+                                           gain_every=cfg.packing.gain_every),
+                                calm=dict(every=0))
         # 'half': the cloud is at rest half a step before its start (keeps materials bit-exact)
-        systems.append(make_system(scene, bodies, walls, tuple(params), bonds=bonds,
+        systems.append(make_system(scene, bodies, walls, params, bonds=bonds,
                                    bond_params=bparams, control=control, velocity_time="half"))
     systems = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *systems)
     info = dict(clouds[0][2], n_grains=int(len(clouds[0][1])),
@@ -402,7 +411,8 @@ def criterion(phase, overlap_ratio, relax_pressure, tol_pressure, aratio):
     if phase == "calm":
         return lambda s: max_overlap_ratio(s) <= overlap_ratio
     if phase == "relax":
-        return lambda s: ((jnp.abs(wall_mean_pressure(s)) <= relax_pressure * s.control.target[0])
+        return lambda s: ((jnp.abs(wall_mean_pressure(s))
+                           <= relax_pressure * s.control["servo"].target[0])
                           | (average_ratio(s) <= aratio))
     if phase in ("confine", "embed"):
         return lambda s: (servo_error(s) <= tol_pressure) & (average_ratio(s) <= aratio)
@@ -426,27 +436,30 @@ def _criterion_for(cfg, phase):
 # -- phase entry actions (pure, per member) -----------------------------------------------
 
 def _set_fric(s, mu):
-    params = list(s.params)
-    params[0] = params[0].replace(fric=mu.astype(params[0].fric.dtype))
-    return s.replace(params=tuple(params))
+    return with_params(s, "grain-grain", fric=mu)
+
+
+def _set_control(s, name, state):
+    return s.replace(control={**s.control, name: state})
 
 
 def _calm(s, every):
-    return s.replace(control=s.control.replace(calm_every=every.astype(jnp.int32)))
+    return _set_control(s, "calm", s.control["calm"].replace(every=every.astype(jnp.int32)))
 
 
 def _calm_off(s):
-    return s.replace(control=s.control.replace(calm_every=jnp.zeros_like(s.control.calm_every)))
+    c = s.control["calm"]
+    return _set_control(s, "calm", c.replace(every=jnp.zeros_like(c.every)))
 
 
 def _servo(s, on):
-    c = s.control.replace(active=jnp.broadcast_to(on, s.control.active.shape),
-                          gain=jnp.zeros_like(s.control.gain))
+    c = s.control["servo"]
+    c = c.replace(active=jnp.broadcast_to(on, c.active.shape), gain=jnp.zeros_like(c.gain))
     w = s.walls
     if not on:   # servo off: the walls stop where they are
         w = w.replace(velocity=jnp.zeros_like(w.velocity),
                       radial_velocity=jnp.zeros_like(w.radial_velocity))
-    return s.replace(control=c, walls=w)
+    return s.replace(control={**s.control, "servo": c}, walls=w)
 
 
 def _free_grid(s):
@@ -635,13 +648,11 @@ class Genesis(PhaseDriver):
         if not force and now - getattr(self, "_last", 0.0) < 3.0:
             return
         self._last = now
-        print(f"[{self.cfg.name}] {name:8s} step {int(row['step'].max()):8d}  "
-              f"P_wall {row['wall_pressure'].mean() / 1e3:9.2f} kPa  "
-              f"P_meas {row['measured_pressure'].mean() / 1e3:9.2f} kPa  "
-              f"servo err {row['servo_error'].max():.3g}  aratio {row['aratio'].max():.3g}  "
-              f"n {row['porosity'].mean():.4f}  dt {row['dt'].min():.3g}  "
-              f"rebuilds {self.sim.rebuilds} realloc {self.sim.reallocations}  "
-              f"({now - self.t0:.0f} s)", flush=True)
+        self._show(f"P_wall {row['wall_pressure'].mean() / 1e3:.2f} kPa, "
+                   f"P_meas {row['measured_pressure'].mean() / 1e3:.2f} kPa, "
+                   f"servo err {row['servo_error'].max():.3g}, aratio {row['aratio'].max():.3g}, "
+                   f"n {row['porosity'].mean():.4f}, dt {row['dt'].min():.3g}, "
+                   f"rebuilds {self.sim.rebuilds}, realloc {self.sim.reallocations}")
 
     def fingerprint(self):
         return material_fingerprint(self.cfg, self.members)
@@ -795,7 +806,7 @@ def load_material(path, cfg: MaterialConfig | None = None, base_dir=None):
 
 
 def run_genesis(cfg: MaterialConfig, out_dir=None, progress=True, checkpoint_every=None,
-                resume=False, members=None, force=False):
+                resume=False, members=None, force=False, callbacks=None):
     """Genesis of one material: phases, then figures, summary.json and material.h5 in out_dir.
 
     With an out_dir the run keeps out_dir/checkpoint.h5 (written atomically at every phase
@@ -816,7 +827,7 @@ def run_genesis(cfg: MaterialConfig, out_dir=None, progress=True, checkpoint_eve
         gen = Genesis(cfg, members, progress=progress, checkpoint=ckpt,
                       checkpoint_every=checkpoint_every)
     fail = os.path.join(out_dir, "failed_state.h5") if out_dir else None
-    gen.run(fail_path=fail)
+    gen.run(fail_path=fail, callbacks=callbacks)     # callbacks: jaxdem.callbacks
     reports = [material_report(gen.scene, member_system(gen.sim.systems, k), gen.member_regions(k))
                for k in range(len(gen.members))]
     summary = dict(name=cfg.name, members=[dataclasses.asdict(m) for m in gen.members],

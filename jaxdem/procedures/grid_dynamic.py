@@ -173,7 +173,8 @@ class DynamicGridTest:
         """The started System at t = 0 for these parameters (forces and stiffness sums at
         the undeformed grid: restart, traced)."""
         _, p = GT.bond_params(self.grid, self.tcfg.beam_length, self.dtype, values)
-        s = restart(self.scene, self.system0.replace(bond_params=(p,)), jnp.asarray(True))
+        s = restart(self.scene, self.system0.replace(bond_params={GT.GRID_BONDS: p}),
+                    jnp.asarray(True))
         if self.v_frame is None:
             return s
         # viscous damping relative to the frame: -c (v - v_frame) = -c v + c v_frame, the

@@ -88,12 +88,12 @@ class StaticGridTest:
         S.check_scene(self.scene, self.system)
         self.free = S.free_dofs(self.system)
         self.prescribed = jnp.asarray(prescribed, dtype)
-        self.law = self.scene.bonds[0].law
+        self.law = {b.name: b.law for b in self.scene.bonds}[GT.GRID_BONDS]
         self.values0 = GT.grid_param_values(grid, dtype)
 
     def system_for(self, values):
         _, p = GT.bond_params(self.grid, self.tcfg.beam_length, self.dtype, values)
-        return self.system.replace(bond_params=(p,))
+        return self.system.replace(bond_params={GT.GRID_BONDS: p})
 
     def solve(self, values):
         if self.nonlinear:

@@ -33,6 +33,7 @@ from jaxdem.dynamics.step import average_ratio
 from jaxdem.grid import (CORE, JOIN, MID, NODE, PB_BIAXIAL, STRING, TIP, GridSet, beam_section,
                          generate_grid_set, load_grid_config, pb_bond_radius)
 from jaxdem.scene import BondInteraction, Scene, TimestepPolicy, make_system
+from jaxdem.callbacks import Hooks
 from jaxdem.simulate import ConvergenceError, Simulation
 
 RIB_ROLES = (CORE, MID, TIP, STRING)
@@ -56,7 +57,9 @@ class GridTestConfig:
     max_strain: SRT/MAT extension reached (the memo reads the force at 1 %);
     asm_force: F per loaded rib (N); asm_radius: target radius of the loaded balls (m);
     equilibrium: average-ratio limit for ASM; beam_length: 'centre' (centre distance) or
-    'radii' (R1 + R2) [PROP, docs/model.md §4]; samples: points on the recorded curve.
+    'radii' (R1 + R2) [PROP, docs/model.md §4]; samples: points on the recorded curve;
+    memo_output, memo_value: the memo's value of one of the test's outputs (MEMO_OUTPUTS,
+    SI units), marked on the test's figure ('' / 0: none).
     """
     velocity: float = 0.1
     max_strain: float = 0.012
@@ -67,6 +70,8 @@ class GridTestConfig:
     beam_length: str = "centre"
     samples: int = 48
     precision: str = "float64"
+    memo_output: str = ""
+    memo_value: float = 0.0
 
     def __post_init__(self):
         V.check_positive("velocity", self.velocity)
@@ -78,6 +83,14 @@ class GridTestConfig:
         V.check_choice("beam_length", self.beam_length, ("centre", "radii"))
         V.check_int("samples", self.samples, lo=4)
         V.check_choice("precision", self.precision, ("float32", "float64"))
+        if self.memo_output:
+            V.check_positive("memo_value", self.memo_value)
+
+
+# the outputs of each test a memo target may name (GridTestConfig.memo_output)
+MEMO_OUTPUTS = {"srt": ("force_at_1pct_N", "stiffness_N_per_m"),
+                "mat": ("force_at_1pct_N", "stiffness_N_per_m", "effective_modulus_Pa"),
+                "asm": ("stiffness_Nm_per_deg", "rotation_deg")}
 
 
 def load_test_setup(path, test):
@@ -109,10 +122,20 @@ def load_test_setup(path, test):
         else:
             p.add(C.unknown(f"tests.{k}", v, k, fields + list(TESTS), "tests"))
     out = {}
+    owns = {t: tests.get(t) if isinstance(tests.get(t), dict) else {} for t in TESTS}
+    # a common key that every test's own table overrides is checked on its own (else a bad
+    # value there would pass unseen)
+    shadowed = {k: v for k, v in common.items() if all(k in owns[t] for t in TESTS)}
+    if shadowed:
+        C.from_table(GridTestConfig, shadowed, "tests", p, where={k: f"tests.{k}" for k in shadowed})
     for t in TESTS:
-        own = tests.get(t) if isinstance(tests.get(t), dict) else {}
+        own = owns[t]
         where = {**{k: f"tests.{k}" for k in common}, **{k: f"tests.{t}.{k}" for k in own}}
         out[t] = C.from_table(GridTestConfig, {**common, **own}, f"tests.{t}", p, where=where)
+        memo = getattr(out[t], "memo_output", "")
+        if memo and memo not in MEMO_OUTPUTS[t]:
+            p.add(f"{where.get('memo_output', f'tests.{t}.memo_output')}: '{memo}' is not an "
+                  f"output of the {t.upper()}; choose one of {', '.join(MEMO_OUTPUTS[t])}")
     p.raise_if_any()
     return grid_cfg, out[test]
 
@@ -164,6 +187,9 @@ def bond_params(grid: GridSet, length_mode="centre", dtype=jnp.float64, values=N
     return "beam", BeamParams(values["young"], values["poisson"], b, h, a(length))
 
 
+GRID_BONDS = "grid"    # the name of a grid's bond interaction
+
+
 def grid_system(grid: GridSet, fixed, prescribed, applied_force=None, length_mode="centre",
                 dtype=jnp.float64, margin=0.05):
     cfg = grid.config
@@ -175,9 +201,10 @@ def grid_system(grid: GridSet, fixed, prescribed, applied_force=None, length_mod
     lo, hi = grid.bounds()
     scene = Scene((), tuple(lo - margin), tuple(hi + margin), skin=0.5 * cfg.D_n,
                   timestep=TimestepPolicy("auto", dt_max=1e-4), local_damping=cfg.damp > 0,
-                  bonds=(BondInteraction("grid", law),))
+                  bonds=(BondInteraction(GRID_BONDS, law),))
     # 'half': the grid is at rest until its load / clamp motion starts at t = 0 (bit-exact)
-    system = make_system(scene, bodies, bonds=(grid.bonds.T,), bond_params=(params,),
+    system = make_system(scene, bodies, bonds={GRID_BONDS: grid.bonds.T},
+                         bond_params={GRID_BONDS: params},
                          velocity_time="half")
     return scene, system
 
@@ -233,8 +260,10 @@ def _moving(mask, v):
 
 # -- the tests ----------------------------------------------------------------------------
 
-def _tension_run(grid, tcfg, fixed_mask, moving_mask, gauge, dtype):
-    """Pull `moving_mask` along +x at tcfg.velocity (fixed_mask held); return the curve."""
+def _tension_run(grid, tcfg, fixed_mask, moving_mask, gauge, dtype, hooks=None):
+    """Pull `moving_mask` along +x at tcfg.velocity (fixed_mask held); return the curve.
+    hooks: the run's callbacks (jaxdem.callbacks.Hooks), told the fraction of t_end done."""
+    hooks = Hooks() if hooks is None else hooks
     fixed, presc = _moving(moving_mask, tcfg.velocity)
     fixed[fixed_mask] = True
     scene, system = grid_system(grid, fixed, presc, length_mode=tcfg.beam_length, dtype=dtype)
@@ -248,7 +277,8 @@ def _tension_run(grid, tcfg, fixed_mask, moving_mask, gauge, dtype):
         t_next = min(float(sim.system.time) + dt_sample, t_end)
         while float(sim.system.time) < t_next - 1e-15:
             k = max(1, int(np.ceil((t_next - float(sim.system.time)) / float(sim.system.dt))))
-            sim.run(min(k, 4096))
+            hooks.fraction = float(sim.system.time) / t_end
+            sim.run(min(k, 4096), callbacks=hooks)
             steps += min(k, 4096)
             if steps > tcfg.max_steps:
                 raise GridTestError(f"the test did not reach its strain {tcfg.max_strain} within "
@@ -282,9 +312,9 @@ def srt_setup(grid: GridSet):
     return junction_clamp(grid, a, (mid,)), junction_clamp(grid, b, (mid,)), gauge
 
 
-def srt(grid: GridSet, tcfg: GridTestConfig, dtype=jnp.float64):
+def srt(grid: GridSet, tcfg: GridTestConfig, dtype=jnp.float64, hooks=None):
     fixed_mask, moving_mask, gauge = srt_setup(grid)
-    strain, force, sim = _tension_run(grid, tcfg, fixed_mask, moving_mask, gauge, dtype)
+    strain, force, sim = _tension_run(grid, tcfg, fixed_mask, moving_mask, gauge, dtype, hooks)
     out = dict(test="srt", gauge_length_m=gauge, force_at_1pct_N=_at_one_percent(strain, force),
                stiffness_N_per_m=_linear_stiffness(strain, force, gauge),
                strain=strain.tolist(), force_N=force.tolist())
@@ -304,10 +334,10 @@ def mat_setup(grid: GridSet):
     return left, right, length, width
 
 
-def mat(grid: GridSet, tcfg: GridTestConfig, dtype=jnp.float64):
+def mat(grid: GridSet, tcfg: GridTestConfig, dtype=jnp.float64, hooks=None):
     cfg = grid.config
     left, right, length, width = mat_setup(grid)
-    strain, force, sim = _tension_run(grid, tcfg, left, right, length, dtype)
+    strain, force, sim = _tension_run(grid, tcfg, left, right, length, dtype, hooks)
     k = _linear_stiffness(strain, force, length)
     out = dict(test="mat", clamp_distance_m=length, effective_width_m=width,
                stiffness_N_per_m=k, effective_modulus_Pa=k * length / (cfg.D_n * width),
@@ -365,7 +395,7 @@ def test_boundary(grid: GridSet, test, tcfg: GridTestConfig):
                           radius_m=a["r"], moment_Nm=a["moment"]))
 
 
-def asm(grid: GridSet, tcfg: GridTestConfig, dtype=jnp.float64, force=None):
+def asm(grid: GridSet, tcfg: GridTestConfig, dtype=jnp.float64, force=None, hooks=None):
     f_mag = tcfg.asm_force if force is None else force
     x = grid.position
     a = asm_setup(grid, tcfg.asm_radius, f_mag)
@@ -377,7 +407,8 @@ def asm(grid: GridSet, tcfg: GridTestConfig, dtype=jnp.float64, force=None):
     sim = Simulation(scene, system, chunk=512)
     try:
         steps = sim.run_until(lambda s: average_ratio(s) < tcfg.equilibrium, tcfg.max_steps,
-                              every=4000, name=f"static equilibrium (average ratio < {tcfg.equilibrium})")
+                              every=4000, name=f"static equilibrium (average ratio < {tcfg.equilibrium})",
+                              callbacks=Hooks() if hooks is None else hooks)
     except ConvergenceError as exc:
         raise GridTestError(str(exc), sim) from None
     right, r, moment = a["right"], a["r"], a["moment"]
@@ -392,8 +423,9 @@ def asm(grid: GridSet, tcfg: GridTestConfig, dtype=jnp.float64, force=None):
 RUNNERS = dict(srt=srt, asm=asm, mat=mat)
 
 
-def run_grid_test(path, test, out_dir=None, **overrides):
-    """Run one calibration test from a grid TOML; write summary.json and figures to out_dir."""
+def run_grid_test(path, test, out_dir=None, callbacks=None, **overrides):
+    """Run one calibration test from a grid TOML; write summary.json and figures to out_dir.
+    callbacks: host functions called between chunks and at the end (jaxdem.callbacks)."""
     grid_cfg, tcfg = load_test_setup(path, test)
     if overrides:
         tcfg = dataclasses.replace(tcfg, **overrides)
@@ -407,8 +439,10 @@ def run_grid_test(path, test, out_dir=None, **overrides):
         from jaxdem.io.atomic import check_writable
         check_writable(out_dir)
     grid = generate_grid_set(grid_cfg)
+    hooks = Hooks(callbacks, label=test.upper())
     try:
-        out, sim = RUNNERS[test](grid, tcfg, dtype)
+        out, sim = RUNNERS[test](grid, tcfg, dtype, hooks=hooks)
+        hooks.end(sim)
     except GridTestError as exc:
         if not (out_dir and exc.sim is not None):
             raise
@@ -417,6 +451,8 @@ def run_grid_test(path, test, out_dir=None, **overrides):
         with atomic_path(path) as tmp:
             exc.sim.save(tmp, attrs=dict(kind="grid-test-failed", test=test))
         raise GridTestError(str(exc), path=path) from None
+    finally:
+        hooks.close()
     out.update(config=str(path), grid_kind=int(grid_cfg.kind), n_balls=grid.n_balls,
                n_bonds=grid.n_bonds, beam_length=tcfg.beam_length, steps_total=int(sim.system.step),
                grid_strain_energy_J=float(sim.system.bond_strain), run_time_s=time.time() - t0,
@@ -424,20 +460,41 @@ def run_grid_test(path, test, out_dir=None, **overrides):
     out["warnings"] = qs_warnings
     if out_dir:
         from jaxdem.io.atomic import write_json
-        out["figures"] = write_figures(out, grid, sim, out_dir)
+        out["figures"] = write_figures(out, grid, sim, out_dir, tcfg)
         write_json(os.path.join(out_dir, "summary.json"), out)
     return out
 
 
-def write_figures(out, grid, sim, out_dir):
+def _mark_memo(ax, out, tcfg):
+    """The memo's target on a force-extension curve: the force at 1 %, or the line of the
+    target stiffness (an effective modulus drawn as the stiffness it gives, E' being
+    proportional to the stiffness)."""
+    if tcfg is None or not tcfg.memo_output:
+        return
+    key, value = tcfg.memo_output, tcfg.memo_value
+    if key == "force_at_1pct_N":
+        ax.plot([1.0], [value], "r*", ms=12, label=f"memo: {value:g} N at 1 %")
+    else:
+        k = value if key == "stiffness_N_per_m" else \
+            value * out["stiffness_N_per_m"] / out["effective_modulus_Pa"]
+        length = out.get("gauge_length_m", out.get("clamp_distance_m"))
+        e = np.linspace(0.0, float(np.max(out["strain"])), 2)
+        text = (f"k = {value:.4g} N/m" if key == "stiffness_N_per_m"
+                else f"E' = {value / 1e6:.4g} MPa")
+        ax.plot(100 * e, k * e * length, "r--", lw=1, label=f"memo: {text}")
+    ax.legend(fontsize=8)
+
+
+def write_figures(out, grid, sim, out_dir, tcfg=None):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     paths = []
     if out["test"] in ("srt", "mat"):
         fig, ax = plt.subplots(figsize=(5, 4))
-        ax.plot(100 * np.asarray(out["strain"]), out["force_N"], "-o", ms=3)
+        ax.plot(100 * np.asarray(out["strain"]), out["force_N"], "-o", ms=3, label="jaxdem")
         ax.axvline(1.0, color="0.7", lw=0.8)
+        _mark_memo(ax, out, tcfg)
         ax.set_xlabel("extension (%)")
         ax.set_ylabel("force (N)")
         ax.set_title(f"{out['test'].upper()}: {out['force_at_1pct_N']:.1f} N at 1 %")
@@ -452,7 +509,12 @@ def write_figures(out, grid, sim, out_dir):
     ax.set_aspect("equal")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
-    ax.set_title(f"{out['test'].upper()}: deformed grid")
+    title = f"{out['test'].upper()}: deformed grid"
+    if out["test"] == "asm":
+        title += f", k_t {out['stiffness_Nm_per_deg']:.3g} Nm/deg"
+        if tcfg is not None and tcfg.memo_output:
+            title += f" (memo: {tcfg.memo_output} {tcfg.memo_value:g})"
+    ax.set_title(title)
     paths.append(_save(fig, os.path.join(out_dir, f"{out['test']}_grid.png")))
     return paths
 

@@ -6,9 +6,9 @@ Procedure, per specimen (a batch of specimens runs as one vmapped program):
    bridge (`make_wet`); contacts formed later stay dry; bridges rupture beyond g_r.
 2. seat: every servo at the confinement P_c until each is within eps_P of P_c and the
    average ratio is below `seat_aratio`; then the strains are zeroed.
-3. stages: the axial platens are strain-controlled (`dynamics/control.py`) at the strain
-   rate, each stage ending on its target axial strain; the lateral walls (or the cylinder)
-   stay under servo at P_c. A load-unload cycle at strain c is the two stages (-c, +c).
+3. stages: the axial platens are strain-controlled (`dynamics/controllers/platens.py`) at
+   the strain rate, each stage ending on its target axial strain; the lateral walls (or the
+   cylinder) stay under servo at P_c. A load-unload cycle at strain c is the two stages (-c, +c).
 
 Confinement, suction, strain rate and cycle strain are traced per member (`TestMember`), so
 an ensemble over them is one compiled program. Wall-based quantities come from the walls
@@ -36,7 +36,7 @@ from jaxdem import validation as V
 from jaxdem.contacts.hill import WET
 from jaxdem.bodies.vessel import (BOX, direction_lengths, n_directions, stress_invariants,
                                   vessel_kind, vessel_volume, wall_stress)
-from jaxdem.dynamics.control import control_strain, servo_error, strain_landed
+from jaxdem.dynamics.controllers import control_strain, servo_error, strain_landed
 from jaxdem.dynamics.forces import contact_forces
 from jaxdem.dynamics.step import average_ratio
 from jaxdem.dynamics.timestep import scale_group_mass
@@ -184,32 +184,33 @@ def scale_grid_mass(s, factor):
 
 def _seat(s, pc, rate, factor):
     """All servos on at P_c, no strain control; the servo speed limit from the platen speed."""
-    c = s.control
-    v_lim = factor * 0.5 * rate * jnp.max(c.length0)
+    c, p = s.control["servo"], s.control["platens"]
+    v_lim = factor * 0.5 * rate * jnp.max(p.length0)
     c = c.replace(target=jnp.full_like(c.target, pc), active=jnp.ones_like(c.active),
-                  strain_on=jnp.zeros_like(c.strain_on), gain=jnp.zeros_like(c.gain),
-                  v_lim=v_lim.astype(c.v_lim.dtype), rate=rate.astype(c.rate.dtype))
-    return s.replace(control=c)
+                  gain=jnp.zeros_like(c.gain), v_lim=v_lim.astype(c.v_lim.dtype))
+    p = p.replace(strain_on=jnp.zeros_like(p.strain_on), rate=rate.astype(p.rate.dtype))
+    return s.replace(control={**s.control, "servo": c, "platens": p})
 
 
 def _zero_strains(s):
     """Reference lengths = the current ones (docs/model.md §7: strains zeroed before loading)."""
-    c = s.control
-    return s.replace(control=c.replace(length0=direction_lengths(s.walls).astype(c.length0.dtype)))
+    p = s.control["platens"]
+    p = p.replace(length0=direction_lengths(s.walls).astype(p.length0.dtype))
+    return s.replace(control={**s.control, "platens": p})
 
 
 def _load(s, schedule, tol, axis):
     """Strains zeroed; the axial platens strain-controlled through the schedule of target
     strains (tension +), landing within tol; the lateral servos stay on at P_c."""
     s = _zero_strains(s)
-    c = s.control
+    c, p = s.control["servo"], s.control["platens"]
     on = jnp.arange(c.active.shape[0]) == axis
-    dt = c.strain_target.dtype
-    c = c.replace(strain_on=on, active=~on, schedule=schedule.astype(dt),
-                  stage=jnp.zeros_like(c.stage), step_stage=jnp.zeros_like(c.stage),
+    dt = p.strain_target.dtype
+    p = p.replace(strain_on=on, schedule=schedule.astype(dt),
+                  stage=jnp.zeros_like(p.stage), step_stage=jnp.zeros_like(p.stage),
                   strain_target=jnp.where(on, schedule[0], 0.0).astype(dt),
-                  strain_tol=tol.astype(c.strain_tol.dtype))
-    return s.replace(control=c)
+                  strain_tol=tol.astype(p.strain_tol.dtype))
+    return s.replace(control={**s.control, "servo": c.replace(active=~on), "platens": p})
 
 
 @lru_cache(maxsize=None)
@@ -219,14 +220,14 @@ def seat_criterion(tol_pressure, aratio):
 
 def finished(s):
     """The last stage of the schedule has landed."""
-    c = s.control
-    return (c.stage == c.schedule.shape[0] - 1) & strain_landed(c, s.walls)
+    p = s.control["platens"]
+    return (p.stage == p.schedule.shape[0] - 1) & strain_landed(p, s.walls)
 
 
 def record_stage(s):
     """The stage a record belongs to: the loading stage its step ran in, -1 before loading."""
-    c = s.control
-    return jnp.where(jnp.any(c.strain_on), c.step_stage, -1)
+    p = s.control["platens"]
+    return jnp.where(jnp.any(p.strain_on), p.step_stage, -1)
 
 
 def wall_response(s):
@@ -325,11 +326,15 @@ class Triaxial(PhaseDriver):
         if test.grid_density_scale != 1.0:
             systems = scale_grid_mass(systems, test.grid_density_scale)
         state = systems if batched else jax.tree_util.tree_map(lambda a: a[0], systems)
-        # a schedule of S stages: the Control's schedule leaf takes that shape from the start
-        schedule = jnp.zeros(systems.control.schedule.shape[:1] + (len(test.stages),),
+        missing = [n for n in ("servo", "platens") if n not in scene.controls]
+        if missing:
+            raise V.ConfigError(f"scene.controls: a triaxial test needs the controllers "
+                                f"{missing} (the scene lists {list(scene.controls)})")
+        # a schedule of S stages: the platens' schedule leaf takes that shape from the start
+        schedule = jnp.zeros(systems.control["platens"].schedule.shape[:1] + (len(test.stages),),
                              systems.dt.dtype)
-        state = state.replace(control=state.control.replace(
-            schedule=schedule if batched else schedule[0]))
+        platens = state.control["platens"].replace(schedule=schedule if batched else schedule[0])
+        state = state.replace(control={**state.control, "platens": platens})
         self.sim = Simulation(scene, state, batched=batched, record=trace_record,
                               chunk=max(test.check_every, test.record_every),
                               capacity_multiplier=capacity, pair_multiplier=pair_capacity,
@@ -367,9 +372,9 @@ class Triaxial(PhaseDriver):
     def path_done(self, member=0):
         """Fraction of the loading schedule's strain path (sum of |stage increments|) done."""
         s = jax.tree_util.tree_map(lambda a: a[member], self.sim.systems)
-        sched = np.asarray(s.control.schedule)
+        sched = np.asarray(s.control["platens"].schedule)
         steps = np.abs(np.diff(np.concatenate([[0.0], sched])))
-        k = int(s.control.stage)
+        k = int(s.control["platens"].stage)
         eps = float(control_strain(s)[self.axis])
         start = 0.0 if k == 0 else sched[k - 1]
         part = min(abs(eps - start), steps[k])
@@ -388,7 +393,7 @@ class Triaxial(PhaseDriver):
         return {k: np.concatenate([t[k] for t in self.traces]) for k in self.traces[0]}
 
     def _advance(self, n):
-        out = self.sim.run(n)
+        out = self.sim.run(n, callbacks=self.hooks)
         if out is not None:          # (steps, members) either way
             self.traces.append(out)
 
@@ -399,16 +404,12 @@ class Triaxial(PhaseDriver):
         if not force and now - getattr(self, "_last", 0.0) < 3.0:
             return
         self._last = now
-        bar = ""
-        if name == "load":      # the strain path walked so far, of member 0
-            done = self.path_done()
-            bar = f"[{'#' * int(20 * done):<20}] {done * 100:3.0f} %  "
-        print(f"[{self.name}] {name:5s} {bar}step {int(row['step'].max()):8d}  "
-              f"stage {int(row['stage'].min()):2d}  eps_a {-row['eps_a'].mean() * 100:8.4f} %  "
-              f"q {-row['sigma_d'].mean() / 1e3:9.2f} kPa  "
-              f"P_r {-row['sigma_r'].mean() / 1e3:8.2f} kPa  servo err {row['servo_error'].max():.3g}  "
-              f"aratio {row['aratio'].max():.3g}  wet {int(row['wet_bridges'].max())}  "
-              f"rebuilds {self.sim.rebuilds}  ({now - self.t0:.0f} s)", flush=True)
+        # loading: the fraction of member 0's strain path walked so far
+        self._show(f"stage {int(row['stage'].min())}, eps_a {-row['eps_a'].mean() * 100:.4f} %, "
+                   f"q {-row['sigma_d'].mean() / 1e3:.2f} kPa, "
+                   f"P_r {-row['sigma_r'].mean() / 1e3:.2f} kPa, servo err {row['servo_error'].max():.3g}, "
+                   f"aratio {row['aratio'].max():.3g}, wet {int(row['wet_bridges'].max())}, "
+                   f"rebuilds {self.sim.rebuilds}", self.path_done() if name == "load" else None)
 
     def _enter(self, name):
         t = self.test
@@ -626,7 +627,7 @@ def material_precision(path) -> str:
 
 
 def prepare_material(cfg: TriaxialConfig, mdir=None, progress=True, resume=False, remake=False,
-                     force=False):
+                     force=False, callbacks=None):
     """(scene, system, material cfg, material summary): a saved material, or the genesis of
     a material config into the folder mdir. A material.h5 already there is reused when its
     fingerprint matches the config (a mismatch is refused, unless force), unless remake:
@@ -657,7 +658,7 @@ def prepare_material(cfg: TriaxialConfig, mdir=None, progress=True, resume=False
         msum["forced_mismatch"] = forced
     else:
         msum, _ = run_genesis(mcfg, mdir, progress=progress, resume=resume and not remake,
-                              checkpoint_every=20000, force=force)
+                              checkpoint_every=20000, force=force, callbacks=callbacks)
     scene, system, mcfg, _ = load_material(mat, mcfg)
     return scene, system, mcfg, msum
 
@@ -685,7 +686,8 @@ def expected_fingerprint(cfg: TriaxialConfig, members=None) -> dict:
 
 
 def run_triaxial(cfg: TriaxialConfig, out_dir, progress=True, resume=False, members=None,
-                 checkpoint_every=20000, material_dir=None, remake_material=False, force=False):
+                 checkpoint_every=20000, material_dir=None, remake_material=False, force=False,
+                 callbacks=None):
     """Genesis (or a saved material), then the test: figures, results.h5 and summary.json
     in out_dir (summary.json last, atomically: its presence means the test finished). The
     genesis goes to material_dir (default out_dir/material), where a later test of the same
@@ -701,7 +703,7 @@ def run_triaxial(cfg: TriaxialConfig, out_dir, progress=True, resume=False, memb
     mdir = material_dir or os.path.join(out_dir, "material")
     QS.check_triaxial_config(cfg, members)       # refuse a non-quasi-static test before genesis
     scene, system, mcfg, msum = prepare_material(cfg, mdir, progress, resume, remake_material,
-                                                 force)
+                                                 force, callbacks)
     t_material = time.time() - t0
     members = [default_test_member(cfg.test)] if members is None else list(members)
     qs_warnings = QS.check_triaxial(cfg.test, members, QS.grain_properties(system), progress and cfg.name)
@@ -723,7 +725,7 @@ def run_triaxial(cfg: TriaxialConfig, out_dir, progress=True, resume=False, memb
         tri.restore(ckpt)
         if progress:
             print(f"[{cfg.name}] resuming {ckpt} at step {tri.resumed_from}", flush=True)
-    tri.run(fail_path=os.path.join(out_dir, "failed_state.h5"))
+    tri.run(fail_path=os.path.join(out_dir, "failed_state.h5"), callbacks=callbacks)
     rec, trace = tri.records(), tri.trace()
     results = [analyse(trace, rec, k) for k in range(len(members))]
     summary = dict(name=cfg.name, material=mcfg.name, test=dataclasses.asdict(cfg.test),

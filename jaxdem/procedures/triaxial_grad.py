@@ -72,14 +72,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxdem import validation as V
 from jaxdem.bodies.spheres import GRAIN
 from jaxdem.contacts.hill import hertz_coefficients
 from jaxdem.bodies.vessel import BOX, servo_state, vessel_kind
-from jaxdem.dynamics.control import control_strain
+from jaxdem.dynamics.controllers import control_strain
 from jaxdem.dynamics.step import make_step, restart
 from jaxdem.procedures.triaxial import (_load, _seat, axial_direction, record_stage,
                                         seat_criterion, wall_response)
-from jaxdem.scene import TimestepPolicy
+from jaxdem.scene import TimestepPolicy, with_params
 from jaxdem.simulate import Simulation, guard_ok
 
 PARAMETERS = ("emod", "fric")
@@ -123,9 +124,10 @@ class GradCycleConfig:
 # -- host preparation (forward pipeline, once) --------------------------------------------
 
 def with_stage_schedule(system, n_stages=2):
-    """The Control's schedule leaf sized for n_stages targets (its shape is static)."""
-    c = system.control
-    return system.replace(control=c.replace(schedule=jnp.zeros((n_stages,), c.schedule.dtype)))
+    """The platens' schedule leaf sized for n_stages targets (its shape is static)."""
+    p = system.control["platens"]
+    p = p.replace(schedule=jnp.zeros((n_stages,), p.schedule.dtype))
+    return system.replace(control={**system.control, "platens": p})
 
 
 def seat_forward(scene, system, confinement, strain_rate, tol_pressure=1e-2, aratio=1e-4,
@@ -149,8 +151,9 @@ def differentiable_specimen(scene, system, skin, cfg: GradCycleConfig, capacity_
     from here on. 'frame' and 'viscous' both switch on the scene's viscous damping; the
     frame term is added by the cycle (`make_cycle`)."""
     viscous = cfg.damping in ("frame", "viscous")
+    k, grains = grain_contact(scene)
     inter = list(scene.interactions)
-    inter[0] = dataclasses.replace(inter[0], dashpot=not viscous)
+    inter[k] = dataclasses.replace(grains, dashpot=not viscous)
     sc = dataclasses.replace(scene, interactions=tuple(inter), local_damping=False,
                              viscous_damping=viscous, skin=float(skin),
                              timestep=TimestepPolicy("fixed"))
@@ -158,11 +161,9 @@ def differentiable_specimen(scene, system, skin, cfg: GradCycleConfig, capacity_
     dtype = system.dt.dtype
     b = system.bodies.replace(damping=jnp.full_like(system.bodies.damping,
                                                     cfg.zeta if viscous else 0.0))
-    params = list(system.params)
-    params[0] = params[0].replace(damp=jnp.asarray(0.0 if viscous else cfg.zeta,
-                                                   params[0].damp.dtype))
-    s = with_stage_schedule(system.replace(bodies=b, params=tuple(params), dt=jnp.asarray(dt, dtype),
-                                           dt_prev=jnp.asarray(dt, dtype)))
+    s = with_params(system, grains.name, damp=0.0 if viscous else cfg.zeta)
+    s = with_stage_schedule(s.replace(bodies=b, dt=jnp.asarray(dt, dtype),
+                                      dt_prev=jnp.asarray(dt, dtype)))
     sim = Simulation(sc, s, relist=True, capacity_multiplier=capacity_multiplier)
     return sc, sim.system
 
@@ -203,17 +204,25 @@ def frame_damping_force(bodies, stiffness, v_frame):
     return c_t[:, None] * v_frame
 
 
-def set_values(system, values):
+def grain_contact(scene):
+    """(k, interaction): the grain-grain interaction (groups GRAIN, GRAIN), whose properties
+    are differentiated, and the place k of its pair list in System.pairs."""
+    for k, inter in enumerate(scene.interactions):
+        if tuple(inter.groups) == (GRAIN, GRAIN):
+            return k, inter
+    raise V.ConfigError("triaxial_grad: the scene has no grain-grain interaction")
+
+
+def set_values(scene, system, values):
     """The system with the named grain properties: 'emod' the Young's modulus of every grain
-    (hill law), 'fric' the grain-grain friction coefficient (first interaction). Missing
-    names keep their value."""
-    b, params = system.bodies, list(system.params)
+    (hill law), 'fric' the grain-grain friction coefficient. Missing names keep their value."""
+    b = system.bodies
     if "emod" in values:
         e = jnp.asarray(values["emod"], b.young.dtype)
         b = b.replace(young=jnp.where(b.group == GRAIN, e, b.young))
     if "fric" in values:
-        params[0] = params[0].replace(fric=jnp.asarray(values["fric"], params[0].fric.dtype))
-    return system.replace(bodies=b, params=tuple(params))
+        system = with_params(system, grain_contact(scene)[1].name, fric=values["fric"])
+    return system.replace(bodies=b)
 
 
 def _scan_steps(fn, state, n, segment):
@@ -238,10 +247,11 @@ def _scan_steps(fn, state, n, segment):
 
 
 def pair_state(scene, system):
-    """Per pair slot of the first interaction: (touching, slipping) at the current state.
-    Slipping: touching with the stored shear force at the Coulomb limit mu F^h (within
-    1e-9 relative; the law scales a slipping trial force exactly onto the limit)."""
-    b, plist = system.bodies, system.pairs[0]
+    """Per pair slot of the grain-grain interaction: (touching, slipping) at the current
+    state. Slipping: touching with the stored shear force at the Coulomb limit mu F^h
+    (within 1e-9 relative; the law scales a slipping trial force exactly onto the limit)."""
+    k, grains = grain_contact(scene)
+    b, plist = system.bodies, system.pairs[k]
     n = b.n
     i, j = plist.idx[0], plist.idx[1]
     valid = (i < n) & (j < n)
@@ -251,7 +261,7 @@ def pair_state(scene, system):
     touching = valid & (delta > 0)
     hn, _ = hertz_coefficients(b.radius[ic], b.radius[jc], b.young[ic], b.young[jc],
                                b.poisson[ic], b.poisson[jc])
-    limit = system.params[0].fric * hn * jnp.maximum(delta, 0.0) ** 1.5
+    limit = system.params[grains.name].fric * hn * jnp.maximum(delta, 0.0) ** 1.5
     fs = jnp.linalg.norm(plist.history.shear, axis=-1)
     slipping = touching & (limit > 0) & (fs >= limit * (1.0 - 1e-9))
     return touching, slipping
@@ -299,13 +309,13 @@ def make_cycle(scene, system, cfg: GradCycleConfig, events=False):
     c = cfg.cycle_strain
     schedule = jnp.asarray([-c, 0.0], dtype)
     tol = jnp.asarray(1e-4 * c, dtype)
-    lateral = jnp.arange(system.control.active.shape[0]) != axis
+    lateral = jnp.arange(system.control["servo"].active.shape[0]) != axis
     frame = cfg.damping == "frame"
     if frame and vessel_kind(system.walls) != BOX:
         raise ValueError("damping 'frame' needs a polyaxial box (box_frame_velocity)")
 
     def saturated(s):
-        ctl = s.control
+        ctl = s.control["servo"]
         p, kn, _ = servo_state(s.walls)
         v = ctl.gain * (p - ctl.target)
         return jnp.sum(ctl.active & lateral & ((jnp.abs(v) >= ctl.v_lim) | ~(kn > 0)))
@@ -313,8 +323,9 @@ def make_cycle(scene, system, cfg: GradCycleConfig, events=False):
     def start_loading(s):
         s = _load(s, schedule, tol, axis)
         if cfg.lateral == "fixed":
-            ctl = s.control
-            s = s.replace(control=ctl.replace(active=jnp.zeros_like(ctl.active)),
+            ctl = s.control["servo"]
+            ctl = ctl.replace(active=jnp.zeros_like(ctl.active))
+            s = s.replace(control={**s.control, "servo": ctl},
                           walls=s.walls.replace(velocity=jnp.zeros_like(s.walls.velocity)))
         return s
 
@@ -350,7 +361,7 @@ def make_cycle(scene, system, cfg: GradCycleConfig, events=False):
                            wall_steps=acc["wall_steps"] + wt.astype(jnp.int32) * loading)
             return (s, k + 1, acc), rec
 
-        s = set_values(system, values)
+        s = set_values(scene, system, values)
         s = restart(scene, s, jnp.zeros((), bool))
         s = _seat(s, jnp.asarray(cfg.confinement, dtype), jnp.asarray(cfg.strain_rate, dtype),
                   cfg.v_lim_factor)
