@@ -19,6 +19,7 @@ checkpoint).
 """
 from __future__ import annotations
 
+import abc
 import contextlib
 import json
 import os
@@ -63,14 +64,42 @@ def deferred_sigint():
         signal.signal(signal.SIGINT, old)
 
 
-class PhaseDriver:
-    """Subclasses set `self.sim`, `self.checkpoint`, `self.checkpoint_every`, call
-    `_start_phases()`, and define
-    `phases`, `_enter(name)`, `_criterion(name)` (a host function giving one bool per member,
-    or None for a phase with nothing to run), `_chunk(name)`, `n_lim`, `_record()`,
-    `_say(row, name, force)`, `_failure(name, row, path)` (the exception to raise) and
-    `save(path)`. Optional hooks: `_advance(n)`, `_leave(name)`. `_say` reports through
-    `_show(text)`, which the progress display shows (nothing without one)."""
+class PhaseDriver(abc.ABC):
+    """The phase loop of a lab procedure. Subclasses set `self.sim`, `self.checkpoint`,
+    `self.checkpoint_every`, the attributes `phases` (phase names in order) and `n_lim`
+    (steps a phase may take), call `_start_phases()`, and implement the abstract methods
+    below. Optional hooks with a default: `_advance(n)`, `_leave(name)`, `_after(name)`,
+    `_limit(name)`, `_accept(name, row)`. `_say` reports through `_show(text)`, which the
+    progress display shows (nothing without one)."""
+
+    @abc.abstractmethod
+    def _enter(self, name):
+        """Enter phase `name` once: a pure change of every member's state."""
+
+    @abc.abstractmethod
+    def _criterion(self, name):
+        """A host function giving one bool per member (the phase is done when all are
+        True), or None for a phase with nothing to run."""
+
+    @abc.abstractmethod
+    def _chunk(self, name):
+        """Steps to run between two tests of the criterion."""
+
+    @abc.abstractmethod
+    def _record(self):
+        """One row of the phase's history (a dict of per-member arrays), on the host."""
+
+    @abc.abstractmethod
+    def _say(self, row, name, force):
+        """Report the row (through `_show`); force: the phase has just ended."""
+
+    @abc.abstractmethod
+    def _failure(self, name, row, path):
+        """The exception to raise when phase `name` did not converge (state saved at path)."""
+
+    @abc.abstractmethod
+    def save(self, path):
+        """Write the whole procedure state (a checkpoint) to path, atomically."""
 
     def _start_phases(self):
         """The loop's own state, at the first phase with nothing recorded."""
