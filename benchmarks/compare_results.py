@@ -4,8 +4,9 @@
         [--label-old TEXT] [--label-new TEXT] [--out FILE.md]
 
 Every number and string of each NAME.json is compared exactly (floats to the bit, as JSON
-keeps them: repr round-trips), skipping keys that hold run times or run metadata (any key
-containing 'time', and 'meta'), which differ from run to run. Used to show that a change of
+keeps them: repr round-trips), skipping keys that hold run times (any key containing 'time' or
+ending in 'wall_s') or run metadata ('meta', 'figures': output paths, 'fingerprint': the
+code's hash), which differ from run to run and tree to tree. Used to show that a change of
 code structure leaves results unchanged: run the benchmarks on both trees on the same
 machine, then this. Writes a table (one row per file: values compared, values that differ,
 the first differences) to --out, default benchmarks/results/result_equality.md.
@@ -19,8 +20,12 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from bench_common import RESULTS  # noqa: E402
 
 
+# run metadata, not results: where the figures went, what code made the run
+METADATA = ("meta", "figures", "fingerprint")
+
+
 def _skip(key):
-    return "time" in key or key == "meta"
+    return "time" in key or key.endswith("wall_s") or key in METADATA
 
 
 def compare(a, b, path=""):
@@ -60,7 +65,7 @@ def main():
              f"`python benchmarks/compare_results.py` on {', '.join(args.names)}: "
              f"{args.label_old} against {args.label_new}, both run on the same machine. "
              "Every value compared exactly (floats as JSON stores them, to the bit); keys "
-             "holding run times or run metadata are skipped.", "",
+             "holding run times, output paths or code hashes are skipped.", "",
              "| file | values compared | values that differ | first differences |",
              "|---|---:|---:|---|"]
     bad = 0
