@@ -309,8 +309,7 @@ def make_system(scene: Scene, bodies: Spheres, walls: Walls | None = None, param
     and rollout assume a started System: Simulation or prepare).
     'half': the given velocities already are v(-1/2) (taken from another leapfrog code at
     its half step, or bodies at rest until a load starts at t = 0: genesis, compress, the
-    grid tests); nothing is kicked and the ledger opens with their kinetic energy, as
-    before this option existed."""
+    grid tests); nothing is kicked and the ledger opens with their kinetic energy."""
     V.check_choice("velocity_time", velocity_time, VELOCITY_TIMES)
     walls = no_walls(bodies.position.dtype) if walls is None else walls
     params = check_system_inputs(scene, bodies, walls, params)
