@@ -26,6 +26,14 @@ def write_report(name, lines):
     print("\n".join(lines))
 
 
+def central_difference(fn, values, key, rel):
+    """(fn(values with key * (1 + rel)) - fn(values with key * (1 - rel))) / (2 h), h = rel
+    values[key]: the derivative of a scalar function of a dict of named parameters."""
+    h = rel * float(values[key])
+    return (float(fn(dict(values, **{key: values[key] + h})))
+            - float(fn(dict(values, **{key: values[key] - h})))) / (2 * h)
+
+
 def read_cached(cache, key):
     """The JSON value kept under key in the file `cache` (see cached), or None."""
     if cache and os.path.exists(cache):

@@ -34,7 +34,7 @@ jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from bench_common import ROOT, cached as cached_row, run_header, run_meta, write_report  # noqa: E402
+from bench_common import ROOT, cached as cached_row, central_difference, run_header, run_meta, write_report  # noqa: E402
 from jaxdem.grid import generate_grid_set  # noqa: E402
 from jaxdem.procedures import grid_dynamic as GD  # noqa: E402
 from jaxdem.procedures import grid_statics as GS  # noqa: E402
@@ -109,8 +109,7 @@ def gradient(name, test, key, velocity=None):
     f0 = abs(float(val))
     errs = {}
     for k in v0:
-        h = FD_STEP * float(v0[k])
-        fd = (float(fc(dict(v0, **{k: v0[k] + h}))) - float(fc(dict(v0, **{k: v0[k] - h})))) / (2 * h)
+        fd = central_difference(fc, v0, k, FD_STEP)
         scale = max(abs(fd), FLOOR * f0 / abs(float(v0[k])))
         errs[k] = dict(fd=fd, rev=float(g_r[k]), fwd=float(g_w[k]),
                        err_rev=abs(float(g_r[k]) - fd) / scale,
@@ -134,9 +133,7 @@ def local_divergence(name="ss20_beam"):
                                          (jnp.ones_like(v["young"]),)))(v0)
     fds = {}
     for rel in (1e-5, 1e-7):
-        h = rel * float(v0["young"])
-        fds[rel] = (float(f(dict(v0, young=v0["young"] + h)))
-                    - float(f(dict(v0, young=v0["young"] - h)))) / (2 * h)
+        fds[rel] = central_difference(f, v0, "young", rel)
     return dict(name=name, steps=dt.n_steps, value=float(val), jvp=float(tan), fd=fds,
                 scale=float(val) / float(v0["young"]))
 

@@ -20,7 +20,7 @@ import time
 import jax
 import jax.numpy as jnp
 
-from bench_common import ROOT, cached as _cached, read_cached as _read
+from bench_common import ROOT, cached as _cached, central_difference, read_cached as _read
 from jaxdem import statics as S
 from jaxdem.grid import generate_grid_set
 from jaxdem.procedures import grid_statics as GS
@@ -167,8 +167,7 @@ def static_fd(cost_rows, log, name="ss20_beam", test="asm", rel=1e-4):
     value = row["nonlinear"]["value"]
     out = {}
     for k, p in st.values0.items():
-        h = rel * float(p)
-        fd = (float(fn(dict(st.values0, **{k: p + h}))) - float(fn(dict(st.values0, **{k: p - h})))) / (2 * h)
+        fd = central_difference(fn, st.values0, k, rel)
         g = row["nonlinear"]["gradient"][k]
         out[k] = dict(implicit=g, fd=fd, err=abs(g - fd) / max(abs(fd), abs(value) / abs(float(p))))
         log(f"static fd {test} {name} {k}: implicit {g:.6g} fd {fd:.6g} err {out[k]['err']:.1e}")
@@ -222,10 +221,7 @@ def fixed_dt_fd(params, log, name="ss20_pb", test="srt", rel=1e-4):
     fn = jax.jit(lambda v: dt(v)[KEY[test]])
     out = {}
     for k in params:
-        p = dt.values0[k]
-        h = rel * float(p)
-        out[k] = (float(fn(dict(dt.values0, **{k: p + h})))
-                  - float(fn(dict(dt.values0, **{k: p - h})))) / (2 * h)
+        out[k] = central_difference(fn, dt.values0, k, rel)
         log(f"fixed-dt dynamic fd {test} {name} {k}: {out[k]:.6g}")
     free_compiled_if_crowded()
     return dict(rel=rel, steps=int(dt.n_steps), dt=float(dt.dt), fd=out)
