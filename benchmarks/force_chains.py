@@ -31,6 +31,7 @@ from jaxdem.bodies.spheres import GRAIN  # noqa: E402
 from jaxdem.bodies.vessel import vessel_bounds  # noqa: E402
 from jaxdem.io.vtk import frame_data  # noqa: E402
 from jaxdem.procedures.genesis import load_material, load_material_config, run_genesis  # noqa: E402
+from jaxdem.procedures.genesis.figures import outline_section  # noqa: E402
 
 CFG = os.path.join(ROOT, "configs", "materials", "ag.toml")
 WORK = os.path.join(HERE, "_work", "force_chains")
@@ -84,11 +85,7 @@ def draw(path, out=OUT):
         f = fn[near][order]
         ax.add_collection(LineCollection(seg, linewidths=0.3 + 4.5 * f / fn.max(),
                                          colors=cmap(norm(f)), capstyle="round"))
-        ax.add_patch(plt.Rectangle((lo[a], lo[b]), hi[a] - lo[a], hi[b] - lo[b], fill=False,
-                                   color="k", lw=1))
-        ax.set_xlim(lo[a] - 0.005, hi[a] + 0.005)
-        ax.set_ylim(lo[b] - 0.005, hi[b] + 0.005)
-        ax.set_aspect("equal")
+        outline_section(ax, lo, hi, a, b, pad=0.005)
         ax.set_xlabel(f"{'xyz'[a]} (m)")
         if a == 0:
             ax.set_ylabel("z (m)")

@@ -52,7 +52,7 @@ def section_profile(scene, system, edges=EDGES, n_planes=N_PLANES):
     x = np.asarray(system.bodies.position)
     r_max = float(np.asarray(system.bodies.radius).max())
     recs = [(np.asarray(c.i)[v], np.asarray(c.j)[v], np.asarray(c.force)[v])
-            for c in contact_forces(scene, system) for v in [np.asarray(c.valid)]]
+            for c in contact_forces(scene, system).values() for v in [np.asarray(c.valid)]]
     i = np.concatenate([r[0] for r in recs])
     j = np.concatenate([r[1] for r in recs])
     f = np.concatenate([r[2] for r in recs])        # on j, by i (the Love sum's convention)

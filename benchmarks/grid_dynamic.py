@@ -36,8 +36,8 @@ import jax.numpy as jnp  # noqa: E402
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from bench_common import ROOT, cached as cached_row, central_difference, run_header, run_meta, write_report  # noqa: E402
 from jaxdem.grid import generate_grid_set  # noqa: E402
-from jaxdem.procedures import grid_dynamic as GD  # noqa: E402
-from jaxdem.procedures import grid_statics as GS  # noqa: E402
+from jaxdem.procedures.grid_tests import dynamic as GD  # noqa: E402
+from jaxdem.procedures.grid_tests import static as GS  # noqa: E402
 from jaxdem.procedures import grid_tests as GT  # noqa: E402
 from jaxdem.simulate import free_compiled_if_crowded  # noqa: E402
 

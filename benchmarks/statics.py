@@ -5,7 +5,7 @@ driver.
 
 For SRT, ASM and MAT on the three shipped grids (configs/grids/*.toml, beam length
 'centre'): the dynamic test's value (grid_tests.run_grid_test, with its run time), the
-linear static value (procedures/grid_statics.py), the static solve time (warm: the best of
+linear static value (procedures/grid_tests/static.py), the static solve time (warm: the best of
 --repeats calls after a compiling one), the value-and-gradient time (jax.value_and_grad of
 the same output wrt every named parameter: cg's implicit adjoint) as a ratio to one static
 solve, and the CG iterations. ASM is also run dynamically at a tenth of its force, where the
@@ -29,7 +29,7 @@ jax.config.update("jax_enable_x64", True)
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from bench_common import ROOT, run_header, run_meta, write_report  # noqa: E402
 from jaxdem.grid import generate_grid_set  # noqa: E402
-from jaxdem.procedures import grid_statics as GS  # noqa: E402
+from jaxdem.procedures.grid_tests import static as GS  # noqa: E402
 from jaxdem.procedures import grid_tests as GT  # noqa: E402
 from jaxdem.simulate import free_compiled_if_crowded  # noqa: E402
 
@@ -119,7 +119,7 @@ def main():
              run_header(meta), "",
              f"`python benchmarks/statics.py{' --quick' if args.quick else ''} --repeats "
              f"{args.repeats}{' --nonlinear' if args.nonlinear else ''}`, float64, in one process. Dynamic: grid_tests.run_grid_test "
-             "(run time includes compilation). Static: procedures/grid_statics.py, CG tolerance "
+             "(run time includes compilation). Static: procedures/grid_tests/static.py, CG tolerance "
              "1e-12 relative; solve and value+gradient times are the best of "
              f"{args.repeats} warm calls (compilation excluded); the gradient is wrt every named "
              "parameter (PB: E*, kappa*, R_n, R_m, lambda_j; beams: E, nu, b_n, b_m, h_n, h_m)."

@@ -23,7 +23,7 @@ import jax.numpy as jnp
 from bench_common import ROOT, cached as _cached, central_difference, read_cached as _read
 from jaxdem import statics as S
 from jaxdem.grid import generate_grid_set
-from jaxdem.procedures import grid_statics as GS
+from jaxdem.procedures.grid_tests import static as GS
 from jaxdem.procedures import grid_tests as GT
 from jaxdem.simulate import free_compiled_if_crowded
 
@@ -213,9 +213,9 @@ def dynamic_fd(cost_rows, log, cases=(("srt", None), ("asm", ("emod", "pb_rad_mi
 
 def fixed_dt_fd(params, log, name="ss20_pb", test="srt", rel=1e-4):
     """Central differences (step rel p) of the differentiable dynamic path
-    (procedures/grid_dynamic.DynamicGridTest: viscous damping, dt fixed at the config's
+    (procedures/grid_tests/dynamic.py DynamicGridTest: viscous damping, dt fixed at the config's
     parameters), which has no timestep that moves with the stiffness."""
-    from jaxdem.procedures.grid_dynamic import DynamicGridTest
+    from jaxdem.procedures.grid_tests.dynamic import DynamicGridTest
     grid_cfg, tcfg = GT.load_test_setup(_path(name), test)
     dt = DynamicGridTest(generate_grid_set(grid_cfg), test, tcfg)
     fn = jax.jit(lambda v: dt(v)[KEY[test]])

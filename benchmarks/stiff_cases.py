@@ -121,7 +121,7 @@ def packing_case(name, group, diameters, young=E0, density=RHO, fric=0.3, dampin
     t_a = time.perf_counter()
     sim = Simulation(scene, system, record=_rec_pack, chunk=1000, capacity_multiplier=3.0)
     sim.rebuild()
-    row["pair_capacity"] = int(sim.nbrs[0].idx.shape[-1])
+    row["pair_capacity"] = int(sim.nbrs["gg"].idx.shape[-1])
     recs, err, t0 = [], None, None
     try:
         recs.append(sim.run(1))
@@ -135,7 +135,7 @@ def packing_case(name, group, diameters, young=E0, density=RHO, fric=0.3, dampin
             velocity=jnp.zeros_like(sim.systems.walls.velocity)))
         if wet is not None:
             make_wet(sim, wet[0], wet[1])
-            row["wet_pairs"] = int(np.sum(np.asarray(sim.system.pairs[0].history.moisture) == 2))
+            row["wet_pairs"] = int(np.sum(np.asarray(sim.system.pairs["gg"].history.moisture) == 2))
         recs.append(sim.run(relax_steps))
     except InstabilityError as exc:
         err = exc
@@ -160,7 +160,7 @@ def packing_case(name, group, diameters, young=E0, density=RHO, fric=0.3, dampin
     row["max_overlap_over_rmin"] = _max_overlap(sim.system)
     row["ke_final_J"] = float(sim.system.energy.kinetic)
     if wet is not None:
-        row["wet_pairs_final"] = int(np.sum(np.asarray(sim.system.pairs[0].history.moisture) == 2))
+        row["wet_pairs_final"] = int(np.sum(np.asarray(sim.system.pairs["gg"].history.moisture) == 2))
     return row
 
 
@@ -183,7 +183,7 @@ def lighten_case(name, group, sim, density, steps=3000):
 
     row = dict(case=name, group=group, kind="packing", precision=str(sim.system.dt.dtype),
                n=int(sim.system.bodies.n), density=density, relax_steps=steps,
-               pair_capacity=int(sim.nbrs[0].idx.shape[-1]), compile_s=0.0)
+               pair_capacity=int(sim.nbrs["gg"].idx.shape[-1]), compile_s=0.0)
     step0, reb0 = int(sim.system.step), sim.rebuilds
     t0 = time.perf_counter()
     recs, err = [], None

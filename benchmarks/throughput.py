@@ -98,6 +98,25 @@ def make_packing():
           f"{time.time() - t0:.0f} s in all", flush=True)
 
 
+def tiles_for(n, per_tile):
+    """(a, b, c) copies of the packing for N bodies outside TILES (benchmarks/gpu_check.py:
+    N = 2e5, 1e6): a * b * c = n / per_tile, as near a cube as the factors allow."""
+    k, rem = divmod(n, per_tile)
+    if rem or k < 1:
+        raise ValueError(f"N = {n} is not a multiple of the {per_tile}-grain packing")
+    best = None
+    for a in range(1, k + 1):
+        if k % a:
+            continue
+        for b in range(1, k // a + 1):
+            if (k // a) % b:
+                continue
+            t = tuple(sorted((a, b, k // a // b), reverse=True))
+            if best is None or t[0] / t[2] < best[0] / best[2]:
+                best = t
+    return best
+
+
 def scene_arrays(n):
     """(x (n,3), r (n,), lo (3,), hi (3,)) float64 numpy: the cached packing tiled."""
     p = np.load(PACKING)
@@ -105,7 +124,7 @@ def scene_arrays(n):
     lo0 = (x0 - r0[:, None]).min(0)
     ext = (x0 + r0[:, None]).max(0) - lo0
     base = x0 - lo0
-    tiles = TILES[n]
+    tiles = TILES[n] if n in TILES else tiles_for(n, len(r0))
     xs = [base + np.array([a, b, c]) * ext for a in range(tiles[0]) for b in range(tiles[1])
           for c in range(tiles[2])]
     x = np.concatenate(xs)
@@ -168,9 +187,9 @@ def jax_worker(n, precision, steps, repeats, warm, out):
     jax.block_until_ready(sim.systems)
     t_setup = time.time() - t
     c_setup = compile_total()
-    sys0, nbrs0 = sim.systems, list(sim.nbrs)
-    contacts0 = count_contacts(sim.system.bodies.position, r, sim.system.pairs[0].idx)
-    capacity = int(sim.system.pairs[0].idx.shape[-1])
+    sys0, nbrs0 = sim.systems, dict(sim.nbrs)
+    contacts0 = count_contacts(sim.system.bodies.position, r, sim.system.pairs["gg"].idx)
+    capacity = int(sim.system.pairs["gg"].idx.shape[-1])
 
     # warm-up: compiles the chunk loop (n_steps is a traced argument: no recompilation later)
     t = time.time()
@@ -194,7 +213,7 @@ def jax_worker(n, precision, steps, repeats, warm, out):
     t_win, t_all, rebuilds, cpu = [], [], [], []
     contacts_win = None
     for k in range(repeats):
-        sim.systems, sim.nbrs = sys0, list(nbrs0)
+        sim.systems, sim.nbrs = sys0, dict(nbrs0)
         sim.rebuilds, sim.reallocations = 0, 0
         ru0 = resource.getrusage(resource.RUSAGE_SELF)
         t = time.time()
@@ -202,7 +221,7 @@ def jax_worker(n, precision, steps, repeats, warm, out):
         jax.block_until_ready(sim.systems)
         t1 = time.time() - t
         if k == 0:
-            contacts_win = count_contacts(sim.system.bodies.position, r, sim.system.pairs[0].idx)
+            contacts_win = count_contacts(sim.system.bodies.position, r, sim.system.pairs["gg"].idx)
         t = time.time()
         if steps > win:
             sim.run(steps - win)
@@ -214,7 +233,7 @@ def jax_worker(n, precision, steps, repeats, warm, out):
         cpu.append((ru1.ru_utime - ru0.ru_utime + ru1.ru_stime - ru0.ru_stime) / (t1 + t2))
         rebuilds.append(sim.rebuilds)
     s = sim.system
-    idx = np.asarray(sys0.pairs[0].idx[0])
+    idx = np.asarray(sys0.pairs["gg"].idx[0])
     res = dict(code="jaxdem", n=n, precision=precision, steps=steps, window=win,
                repeats=repeats, warm_steps=warm, chunk=CHUNK, times_s=t_all, best_s=min(t_all),
                window_times_s=t_win, best_window_s=min(t_win), cpu_per_wall=cpu,
@@ -225,7 +244,7 @@ def jax_worker(n, precision, steps, repeats, warm, out):
                compile_s=dict(setup=c_setup, first_run=c_first, total=c_warm, **events),
                compile_after_warmup_s=compile_total() - c_warm,
                contacts_start=contacts0, contacts_window=contacts_win,
-               contacts_end=count_contacts(s.bodies.position, r, s.pairs[0].idx),
+               contacts_end=count_contacts(s.bodies.position, r, s.pairs["gg"].idx),
                kinetic_end_J=float(s.energy.kinetic), sim_time_end_s=float(s.time),
                devices=str(jax.devices()), xla_flags=os.environ.get("XLA_FLAGS", ""),
                affinity=sorted(os.sched_getaffinity(0)), loadavg_end=os.getloadavg())

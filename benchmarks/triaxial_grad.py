@@ -10,7 +10,7 @@ The specimen: a genesis material of ~300 grains (uniform 8-11 mm in a 60 x 60 x 
 at 200 kPa; made by this script into a temporary folder unless --material names a saved
 one, whose genesis fingerprint is then compared with this script's MATERIAL settings),
 seated at 200 kPa with the forward pipeline, then copied into the differentiable scene
-(jaxdem.procedures.triaxial_grad: fixed timestep, fixed lists with a wide skin). The cycle:
+(jaxdem.procedures.triaxial.grad: fixed timestep, fixed lists with a wide skin). The cycle:
 re-seating, then 0.5 % axial strain and back, lateral walls under servo.
 
 1. Rate table (forward only): MR at 1, 0.5, 0.25, 0.125 /s for the frame-relative viscous
@@ -50,7 +50,7 @@ from bench_common import run_header, run_meta, write_report  # noqa: E402
 from jaxdem.io import fingerprint as FP  # noqa: E402
 from jaxdem.procedures import genesis as G  # noqa: E402
 from jaxdem.procedures import triaxial as T  # noqa: E402
-from jaxdem.procedures import triaxial_grad as TG  # noqa: E402
+from jaxdem.procedures.triaxial import grad as TG  # noqa: E402
 
 MATERIAL = dict(name="grad300", grains=dict(fric=0.4, damping=0.7),
                 grading=dict(kind="uniform", d_lo=0.008, d_hi=0.011),
@@ -146,8 +146,8 @@ def main():
         return specimens[damping, zeta]
 
     sc, s = specimen(args.damping, args.zeta)
-    n_grains, n_slots = int(s.bodies.n), int(s.pairs[0].idx.shape[-1])
-    e0, mu0 = float(s.bodies.young[0]), float(s.params[TG.grain_contact(sc)[1].name].fric)
+    n_grains, n_slots = int(s.bodies.n), int(s.pairs[TG.grain_contact(sc).name].idx.shape[-1])
+    e0, mu0 = float(s.bodies.young[0]), float(s.params[TG.grain_contact(sc).name].fric)
     v0 = {"emod": jnp.asarray(e0), "fric": jnp.asarray(mu0)}
     unit = lambda e, m: {"emod": jnp.asarray(e), "fric": jnp.asarray(m)}
 

@@ -42,7 +42,7 @@ def main():
             r = T.analyse(tri.trace(), tri.records())
             rows.append(dict(capacity=c, repeat=rep, wall_s=time.perf_counter() - t1,
                              mr=r["resilient_modulus_Pa"], steps=r["steps"],
-                             slots=[f.capacity for f in tri.sim.finders],
+                             slots=[f.capacity for f in tri.sim.finders.values()],
                              realloc=tri.sim.reallocations))
             print(rows[-1], flush=True)
     identical = len({r["mr"] for r in rows}) == 1

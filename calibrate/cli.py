@@ -1,23 +1,13 @@
 """The `calibrate` subcommand: `jaxdem calibrate CONFIG --out DIR [--verify]`.
 
-jaxdem/cli.py wires it with add_parser(sub) in parser(); cmd_calibrate returns the exit
-code (0 done) and raises jaxdem.validation.ConfigError for bad input (main maps it to 2).
+Its entry (name, arguments) is in the COMMANDS table of jaxdem/cli.py; cmd_calibrate returns
+the exit code (0 done) and raises jaxdem.validation.ConfigError for bad input (main maps it
+to 2).
 """
 from __future__ import annotations
 
 import os
 import sys
-
-
-def add_parser(subparsers):
-    c = subparsers.add_parser("calibrate", help="fit grid parameters to test targets "
-                              "(linear static, non-linear static or dynamic path)")
-    c.add_argument("config", help="calibration TOML, e.g. configs/calibrate/ss20_pb.toml")
-    c.add_argument("--out", default="runs/calibrate", help="output folder")
-    c.add_argument("--verify", action="store_true",
-                   help="rerun each target's test dynamically at the answer (20-180 s each)")
-    c.set_defaults(fn=cmd_calibrate)
-    return c
 
 
 def cmd_calibrate(args):

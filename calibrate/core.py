@@ -25,22 +25,13 @@
     closing_steps(problem, params, k)        per free parameter: the change that alone closes
                                              target k's residual, and what it does to the others
 
-Default optimiser: L-BFGS. The problem is a small (1-6 variables), smooth least-squares fit
-whose variables are on a log scale (transforms), so a quasi-Newton method with a line search
-converges superlinearly in a few tens of value-and-grad calls, each a linear static solve and
-its adjoint; Adam needs a learning rate and hundreds of steps for the same accuracy, and
-Nelder-Mead several times the evaluations (it has no gradient). `lbfgs`: optax's L-BFGS
-direction (optax.scale_by_lbfgs, two-loop recursion, memory 10) with a host-side Armijo
-backtracking line search from the unit step on the one jitted value_and_grad, so the physics
-is compiled once per Problem and every line-search trial is a counted call. `lbfgs-optax`:
-optax.lbfgs with its zoom (strong Wolfe) line search inside one jitted step: the same
-iterates to within a call or two, but tracing the line search costs ~20 s of compilation per
-problem (measured on the SS20 SRT: 22 s against 0.8 s for the whole `lbfgs` run).
+minimize and call_cost are defined in jaxdem.calibrate.optimize (whose docstring explains
+the choice of optimiser: L-BFGS by default), identifiability and closing_steps in
+jaxdem.calibrate.identify; this module holds the targets and the loss, and re-exports them.
 """
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass
 
 import jax
@@ -49,9 +40,10 @@ import numpy as np
 
 from jaxdem.validation import ConfigError
 
+from jaxdem.calibrate.identify import closing_steps, identifiability  # noqa: F401
+from jaxdem.calibrate.optimize import METHODS, call_cost, minimize  # noqa: F401
 from jaxdem.calibrate.transforms import Bounded
 
-METHODS = ("lbfgs", "lbfgs-optax", "adam", "nelder-mead")
 PATHS = ("static", "static-nonlinear", "dynamic")
 CENTERS = ("config", "start")
 
@@ -93,7 +85,7 @@ def make_test(grid, test, tcfg, path="static"):
     StaticGridTest's `nonlinear` argument and "dynamic" the module
     jaxdem.procedures.grid_dynamic; a build without them raises a ConfigError naming `path`."""
     import inspect
-    from jaxdem.procedures import grid_statics as GS
+    from jaxdem.procedures.grid_tests import static as GS
     if path not in PATHS:
         raise ConfigError(f"path must be one of {', '.join(PATHS)}; got {path!r}")
     if path == "static":
@@ -105,7 +97,7 @@ def make_test(grid, test, tcfg, path="static"):
                               "path = \"static\"")
         return GS.StaticGridTest(grid, test, tcfg, nonlinear=True)
     try:
-        from jaxdem.procedures.grid_dynamic import DynamicGridTest
+        from jaxdem.procedures.grid_tests.dynamic import DynamicGridTest
     except ImportError as exc:
         raise ConfigError("path: 'dynamic' needs jaxdem.procedures.grid_dynamic."
                           f"DynamicGridTest, which this build does not have ({exc}); use "
@@ -124,7 +116,7 @@ class Problem:
     def __init__(self, grid_path, targets, free, start=None, tests=None, path="static",
                  regularization=None):
         from jaxdem.grid import generate_grid_set
-        from jaxdem.procedures import grid_statics as GS
+        from jaxdem.procedures.grid_tests import static as GS
         from jaxdem.procedures import grid_tests as GT
         if not jax.config.jax_enable_x64:
             jax.config.update("jax_enable_x64", True)
@@ -262,262 +254,3 @@ class Problem:
         """d r_k / d log p_j (targets x free parameters) at `params`."""
         logp = jnp.log(jnp.asarray([params[k] for k in self.names]))
         return np.asarray(self._jac(logp))
-
-
-def identifiability(problem, params, rel=1e-3):
-    """The Jacobian J = d r / d log p at `params`, its singular values (padded with zeros to
-    the number of parameters: more parameters than targets leave exact null directions), the
-    right singular vectors, the condition number s_max / s_min, and the undetermined
-    directions: right singular vectors whose singular value is below rel * s_max, with the
-    parameters that carry >= 10 % of such a direction (by squared component).
-
-    Also the elasticities E_kj = d log y_k / d log p_j = J_kj / (1 + r_k), and per pair of
-    targets (a, b) (`pairs`): the angle between their gradient directions E_a, E_b (0 deg:
-    parallel, the two outputs move together whatever the parameters do), the model's and the
-    targets' ratio y_a / y_b, the ratio's elasticities E_a - E_b with their norm, and the
-    smallest change of log p that closes the ratio's gap to first order, gap E / |E|^2 (gap
-    = log(target ratio / model ratio)), with the largest factor it asks of one parameter.
-    Targets whose ratio barely responds (|E_a - E_b| small against the gap) cannot both be
-    met with parameters near `params`, whatever the optimiser."""
-    J = problem.jacobian(params)
-    rows, _ = problem.report(params)
-    r = np.array([row["rel_residual"] for row in rows])
-    E = J / (1.0 + r)[:, None]
-    n = J.shape[1]
-    _, s, vt = np.linalg.svd(J, full_matrices=True)
-    s = np.concatenate([s, np.zeros(n - len(s))])
-    smax = float(s[0]) if len(s) else 0.0
-    cond = float(s[0] / s[-1]) if s[-1] > 0 else float("inf")
-    und, names = [], set()
-    for i in range(n):
-        if s[i] < rel * smax or smax == 0:
-            v = vt[i]
-            und.append(dict(singular_value=float(s[i]),
-                            direction={k: float(v[j]) for j, k in enumerate(problem.names)}))
-            names.update(k for j, k in enumerate(problem.names) if v[j] ** 2 >= 0.1)
-    pairs = []
-    keys = [t.key for t in problem.targets]
-    for a in range(len(rows)):
-        for b in range(a + 1, len(rows)):
-            ea, eb = E[a], E[b]
-            na, nb = np.linalg.norm(ea), np.linalg.norm(eb)
-            cosang = float(np.clip(ea @ eb / (na * nb), -1.0, 1.0)) if na * nb > 0 else float("nan")
-            g = ea - eb
-            gn = float(np.linalg.norm(g))
-            model = rows[a]["value"] / rows[b]["value"]
-            target = rows[a]["target"] / rows[b]["target"]
-            gap = math.log(target / model)
-            pair = dict(targets=[keys[a], keys[b]], angle_deg=math.degrees(math.acos(cosang)),
-                        model_ratio=model, target_ratio=target, log_gap=gap,
-                        ratio_elasticities={k: float(g[j]) for j, k in enumerate(problem.names)},
-                        ratio_elasticity_norm=gn, min_norm_log_step=None,
-                        min_norm_log_step_norm=None, largest_factor=None)
-            if gn > 1e-12:                  # a ratio the parameters do not move: no step
-                step = gap * g / gn**2
-                jmax = int(np.argmax(np.abs(step)))
-                pair.update(min_norm_log_step={k: float(step[j]) for j, k in enumerate(problem.names)},
-                            min_norm_log_step_norm=float(np.linalg.norm(step)),
-                            largest_factor={problem.names[jmax]: float(np.exp(step[jmax]))})
-            pairs.append(pair)
-    return dict(jacobian=J.tolist(), rows=keys,
-                columns=[f"log {k}" for k in problem.names], singular_values=s.tolist(),
-                right_singular_vectors=vt.tolist(), condition_number=cond,
-                threshold_rel=rel, undetermined_directions=und,
-                undetermined_parameters=[k for k in problem.names if k in names],
-                rel_residuals=r.tolist(), elasticities=E.tolist(), pairs=pairs)
-
-
-def closing_steps(problem, params, k, ident=None, evaluate=False, max_factor=10.0):
-    """What closing target k's residual with one free parameter at a time does, from the
-    elasticities at `params` (identifiability's, or `ident` if given): for each parameter j,
-    the first-order change d log p_j = -log(1 + r_k) / E_kj (its factor exp(d)), and every
-    target's predicted residual after it, (1 + r_i) exp(E_ij d) - 1. Parameters whose factor
-    is beyond max_factor (either way), or outside their bounds, are listed with
-    `reachable` False. evaluate: also the residuals of the problem's model at the changed
-    parameter (one forward solve of every test per reachable parameter; `evaluated`)."""
-    ident = identifiability(problem, params) if ident is None else ident
-    E = np.asarray(ident["elasticities"])
-    r = np.asarray(ident["rel_residuals"])
-    keys = ident["rows"]
-    out = []
-    for j, b in enumerate(problem.free):
-        name = b.name
-        e = E[k, j]
-        row = dict(param=name, elasticity=float(e))
-        if abs(e) < 1e-12:
-            out.append(dict(row, reachable=False, log_step=None, factor=None))
-            continue
-        d = -math.log1p(r[k]) / e
-        new = params[name] * math.exp(d)
-        ok = (abs(d) <= math.log(max_factor) and new > b.lo and (b.hi is None or new < b.hi))
-        pred = {keys[i]: float((1 + r[i]) * math.exp(E[i, j] * d) - 1) for i in range(len(keys))}
-        row.update(log_step=float(d), factor=float(math.exp(d)), value=float(new),
-                   reachable=bool(ok), predicted_rel_residuals=pred)
-        if evaluate and ok:
-            rows, _ = problem.report(dict(params, **{name: new}))
-            row["evaluated_rel_residuals"] = {f"{q['test']}.{q['output']}": q["rel_residual"]
-                                              for q in rows}
-        out.append(row)
-    return dict(target=keys[k], rel_residual=float(r[k]), steps=out)
-
-
-def call_cost(problem, z, min_repeats=1, max_repeats=20, budget_s=2.0):
-    """Warm wall times of one forward loss call (problem.value) and one value-and-grad call
-    (problem.value_grad_residuals) at z, each the best of min_repeats to max_repeats warm
-    calls (repeated while their total stays under budget_s), after one compiling call each;
-    and their ratio: the cost of one gradient call in forward-equivalents. It also compiles
-    both, so optimiser runs after it are timed without compilation. The calls are counted by
-    the problem like any other (minimize counts its own calls only)."""
-    z = jnp.asarray(z, jnp.float64)
-    best = {}
-    for name, fn in (("forward_s", problem.value), ("value_and_grad_s", problem.value_grad_residuals)):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn(z))
-        best[name.replace("_s", "_first_call_s")] = time.perf_counter() - t0
-        ts = []
-        while len(ts) < min_repeats or (len(ts) < max_repeats and sum(ts) < budget_s):
-            t0 = time.perf_counter()
-            jax.block_until_ready(fn(z))
-            ts.append(time.perf_counter() - t0)
-        best[name] = min(ts)
-        best[name.replace("_s", "_repeats")] = len(ts)
-    best["ratio"] = best["value_and_grad_s"] / best["forward_s"]
-    return best
-
-
-def minimize(problem, method="lbfgs", max_iter=100, rtol=1e-12, gtol=1e-8, ftol=0.0,
-             learning_rate=0.05, memory_size=10, z0=None):
-    """Minimise problem's loss from problem.z0 (or z0). Stops (first that holds): gradient
-    norm (wrt the unconstrained variables) <= gtol; loss <= ftol; relative loss change
-    |L_k - L_k-1| / L_k-1 <= rtol; max_iter iterations. Nelder-Mead: scipy's own rules with
-    xatol = fatol = rtol-derived tolerances and maxiter. Returns a dict: z, params, loss,
-    history (per iteration: loss, params, grad_norm, evaluations so far), stop, n_vg (value-
-    and-grad calls) or n_f (forward calls), wall_s."""
-    import optax
-    if method not in METHODS:
-        raise ConfigError(f"optimizer.method: {method!r} is not one of {', '.join(METHODS)}")
-    z = jnp.asarray(problem.z0 if z0 is None else z0, jnp.float64)
-    history, stop = [], "max_iter"
-    n_vg0, n_f0 = problem.n_vg, problem.n_f
-    t0 = time.perf_counter()
-
-    def record(k, loss, zk, gnorm, res=None):
-        history.append(dict(iter=k, loss=float(loss), params=problem.params_dict(zk),
-                            rel_residuals=None if res is None else np.asarray(res).tolist(),
-                            grad_norm=None if gnorm is None else float(gnorm),
-                            n_vg=problem.n_vg - n_vg0, n_f=problem.n_f - n_f0))
-
-    if method == "nelder-mead":
-        from scipy.optimize import minimize as sp_min
-        f = lambda x: float(problem.value(jnp.asarray(x)))
-        it = [0]
-
-        def cb(xk):
-            it[0] += 1
-            record(it[0], f_cache.get(tuple(xk), f(xk)), xk, None)
-
-        f_cache = {}
-
-        def fc(x):
-            v = f(x)
-            f_cache[tuple(x)] = v
-            return v
-
-        record(0, fc(np.asarray(z)), np.asarray(z), None)
-        res = sp_min(fc, np.asarray(z), method="Nelder-Mead", callback=cb,
-                     options=dict(maxiter=max_iter, xatol=1e-9, fatol=max(ftol, 1e-20),
-                                  adaptive=False))
-        zf = jnp.asarray(res.x)
-        stop = "converged (scipy xatol/fatol)" if res.success else f"scipy: {res.message}"
-        loss = float(res.fun)
-    else:
-        def vgf(z):                             # the physics, compiled once per Problem
-            (v, r), g = problem.value_grad_residuals(z)
-            cur[0] = r
-            return v, g
-
-        cur = [None]                            # the residuals of the last call
-        if method == "lbfgs-optax":             # optax.lbfgs: zoom line search inside jit
-            opt = optax.lbfgs(memory_size=memory_size)
-            vg = optax.value_and_grad_from_state(problem.loss_vg_fn)
-
-            @jax.jit
-            def step(z, state):
-                v, g = vg(z, state=state)
-                u, state = opt.update(g, state, z, value=v, grad=g, value_fn=problem.loss_vg_fn)
-                return optax.apply_updates(z, u), state, v, g
-        elif method == "lbfgs":                 # optax's L-BFGS direction, host line search
-            opt = optax.scale_by_lbfgs(memory_size=memory_size)
-            direction = jax.jit(opt.update)
-        else:
-            opt = optax.adam(learning_rate)
-            adam = jax.jit(opt.update)
-        state = opt.init(z)
-        prev = None
-        zf, loss = z, None
-        v, g = vgf(z)
-        for k in range(max_iter + 1):
-            if method == "lbfgs-optax":
-                znew, nstate, v, g = step(z, state)
-            v, gn = float(v), float(jnp.linalg.norm(g))
-            record(k, v, z, gn, None if method == "lbfgs-optax" else cur[0])
-            zf, loss = z, v
-            if not math.isfinite(v):
-                stop = "non-finite loss"
-                break
-            if gn <= gtol:
-                stop = f"grad_norm <= gtol ({gtol:g})"
-                break
-            if v <= ftol:
-                stop = f"loss <= ftol ({ftol:g})"
-                break
-            if prev is not None and abs(prev - v) <= rtol * prev:
-                stop = f"relative loss change <= rtol ({rtol:g})"
-                break
-            if k == max_iter:
-                break
-            prev = v
-            if method == "lbfgs-optax":
-                z, state = znew, nstate
-            elif method == "adam":
-                u, state = adam(g, state, z)
-                z = optax.apply_updates(z, u)
-                v, g = vgf(z)
-            else:
-                r_prev = cur[0]
-                z, v, g, state, ok = _lbfgs_step(vgf, direction, z, v, g, state, opt)
-                if not ok:
-                    cur[0] = r_prev
-                    record(k + 1, v, z, float(jnp.linalg.norm(g)))
-                    zf, loss, stop = z, v, "line search failed (no decrease along -grad)"
-                    break
-    return dict(method=method, z=np.asarray(zf).tolist(), params=problem.params_dict(zf),
-                loss=float(loss), iterations=len(history) - 1, history=history, stop=stop,
-                n_vg=problem.n_vg - n_vg0, n_f=problem.n_f - n_f0,
-                wall_s=time.perf_counter() - t0)
-
-
-def _lbfgs_step(vgf, direction, z, v, g, state, opt, c1=1e-4, shrink=0.5, max_trials=40):
-    """One L-BFGS step: optax's two-loop direction d = -H g (scale_by_lbfgs, its memory
-    updated with the last accepted step), then a backtracking Armijo line search from the
-    unit step, each trial one (counted) call of the jitted value_and_grad; a non-descent
-    direction, or a step without positive curvature (y.s <= 0, which Armijo alone does not
-    exclude), restarts the memory (the next direction is the scaled -g). Returns (z, v, g, state, ok)."""
-    u, nstate = direction(g, state, z)
-    d = -u
-    slope = float(jnp.vdot(g, d))
-    if not slope < 0:
-        nstate = opt.init(z)
-        u, nstate = direction(g, nstate, z)
-        d, slope = -u, float(jnp.vdot(g, -u))
-    t = 1.0
-    for _ in range(max_trials):
-        zt = z + t * d
-        vt, gt = vgf(zt)
-        vt = float(vt)
-        if math.isfinite(vt) and vt <= v + c1 * t * slope:
-            if not float(jnp.vdot(gt - g, zt - z)) > 0:     # no curvature: restart the memory
-                nstate = opt.init(zt)
-            return zt, vt, gt, nstate, True
-        t *= shrink
-    return z, v, g, state, False

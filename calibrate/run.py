@@ -9,7 +9,7 @@ CONFIG (strict: every problem one ConfigError naming its dotted field):
                                      #                      solves (StaticGridTest nonlinear=True)
                                      #   "dynamic"          the damped dynamic test,
                                      #                      differentiated through its rollout
-                                     #                      (grid_dynamic.DynamicGridTest)
+                                     #                      (grid_tests.DynamicGridTest)
                                      # a path this build lacks is a ConfigError naming `path`
     [optimizer]                      # all optional
     method = "lbfgs"                 # lbfgs (default) | lbfgs-optax | adam | nelder-mead
@@ -29,7 +29,7 @@ CONFIG (strict: every problem one ConfigError naming its dotted field):
                                      # one-parameter closing steps at the start (core.closing_steps)
     [[targets]]
     test = "srt"                     # srt | mat | asm
-    output = "force_at_1pct_N"       # an output of the static test (grid_statics.OUTPUTS)
+    output = "force_at_1pct_N"       # an output of the static test (grid_tests.OUTPUTS)
     value = 127.0
     weight = 1.0                     # optional
     [params.emod]                    # one table per free parameter
@@ -275,7 +275,7 @@ def write_figure(summary, path):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from jaxdem.io.atomic import save_figure
+    from jaxdem.io.atomic import finish_figure
     h = summary["history"]
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))
     a1.semilogy([e["iter"] for e in h], [max(e["loss"], 1e-300) for e in h], "-o", ms=3,
@@ -299,7 +299,4 @@ def write_figure(summary, path):
     a2.set_ylabel("|relative residual|  |y - t| / t")
     a2.legend(fontsize=8)
     a2.set_title("targets")
-    fig.tight_layout()
-    save_figure(fig, path, dpi=110)
-    plt.close(fig)
-    return path
+    return finish_figure(fig, path, dpi=110)

@@ -1,10 +1,6 @@
-"""Command line: `jaxdem compress [CONFIG] [--out DIR]`, `jaxdem grid-test CONFIG --test srt|asm|mat --out DIR`,
-`jaxdem genesis CONFIG --out DIR [--resume] [--force] [--checkpoint-every N] [--n-lim N]`,
-`jaxdem triaxial CONFIG --out DIR [--material FILE] [--resume] [--force]`,
-`jaxdem study CONFIG --out DIR [--fresh] [--force]`,
-`jaxdem calibrate CONFIG --out DIR [--verify]` (grid parameters against SRT / ASM / MAT targets),
-`jaxdem export-vtk FILE.h5 --out DIR [--material FILE] [--member K]` (a saved material, checkpoint
-or triaxial result as ParaView files).
+"""Command line: `jaxdem COMMAND ...`, one subcommand per entry of the COMMANDS table below
+(compress, grid-test, genesis, triaxial, study, calibrate, export-vtk); `jaxdem COMMAND
+--help` lists each one's arguments.
 
 Long commands show one progress display on stderr (a bar on a terminal, a plain line every
 10 s otherwise); --quiet turns it off. --vtk-every N (genesis, triaxial, grid-test) writes
@@ -19,6 +15,8 @@ state saved at the next chunk boundary: the same command with --resume continues
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import importlib
 import os
 import sys
 
@@ -174,76 +172,107 @@ def _count(lo):
     return parse
 
 
-def _quiet(p):
-    p.add_argument("--quiet", action="store_true", help="no progress display")
+@dataclasses.dataclass(frozen=True)
+class Option:
+    """One argument of a command: argparse's add_argument(*flags, **kw)."""
+    flags: tuple
+    kw: dict
 
 
-def _vtk(p):
-    p.add_argument("--vtk-every", type=_count(1), default=None, metavar="N",
-                   help="write ParaView files to OUT/vtk every N steps (and at each phase end "
-                        "and the end): balls, walls, contact forces, bonds")
+def opt(*flags, **kw) -> Option:
+    return Option(flags, kw)
 
 
-def parser():
+def out(default=None) -> Option:
+    return (opt("--out", required=True, help="output folder") if default is None
+            else opt("--out", default=default, help=f"output folder (default {default})"))
+
+
+QUIET = opt("--quiet", action="store_true", help="no progress display")
+VTK = opt("--vtk-every", type=_count(1), default=None, metavar="N",
+          help="write ParaView files to OUT/vtk every N steps (and at each phase end and the "
+               "end): balls, walls, contact forces, bonds")
+RESUME = opt("--resume", action="store_true", help="continue from OUT/checkpoint.h5 if present")
+FORCE = opt("--force", action="store_true",
+            help="continue or reuse a saved state made by another config or code version (the "
+                 "differences are recorded in summary.json as forced_mismatch)")
+
+
+@dataclasses.dataclass(frozen=True)
+class Command:
+    """One subcommand: its name, one-line help, arguments, and the function that runs it
+    (a callable taking the parsed args and returning the exit code, or "module:function",
+    imported when the command runs so that `jaxdem --help` loads no jax)."""
+    name: str
+    help: str
+    run: object
+    options: tuple = ()
+
+    def function(self):
+        if callable(self.run):
+            return self.run
+        module, name = self.run.split(":")
+        return getattr(importlib.import_module(module), name)
+
+
+# every subcommand, in the order `jaxdem --help` lists them; a new command is one entry here
+COMMANDS = (
+    Command("compress", "compress a polydisperse Hertz packing between moving walls",
+            cmd_compress,
+            (opt("config", nargs="?", default=None, help="TOML file (default: built-in)"),
+             out("runs/compress"), QUIET)),
+    Command("grid-test", "grid calibration test (SRT, ASM, MAT) from a grid TOML", cmd_grid_test,
+            (opt("config", help="grid TOML, e.g. configs/grids/ss20_pb.toml"),
+             opt("--test", required=True, choices=("srt", "asm", "mat")),
+             out("runs/grid-test"),
+             opt("--beam-length", choices=("centre", "radii"), default=None,
+                 help="beam length: centre distance (default) or R1 + R2 [PROP]"),
+             opt("--precision", choices=("float32", "float64"), default=None), QUIET, VTK)),
+    Command("genesis", "material genesis (packing with optional grid) from a material TOML",
+            cmd_genesis,
+            (opt("config", help="material TOML, e.g. configs/materials/ag.toml"),
+             out("runs/genesis"), RESUME, FORCE,
+             opt("--checkpoint-every", type=_count(1), default=20000,
+                 help="steps between checkpoints (default 20000; also at every phase change "
+                      "and on Ctrl-C)"),
+             opt("--n-lim", type=_count(1), default=None,
+                 help="override packing.n_lim (steps per phase)"), QUIET, VTK)),
+    Command("triaxial", "triaxial test (genesis first, or a saved material)", cmd_triaxial,
+            (opt("config", help="triaxial TOML, e.g. configs/triaxial/ag_dry.toml"),
+             out("runs/triaxial"),
+             opt("--material", default=None,
+                 help="a saved material (HDF5) or a material TOML instead of the config's"),
+             RESUME, FORCE, QUIET, VTK)),
+    Command("study", "several triaxial cases, a summary table and gain factors", cmd_study,
+            (opt("config", help="study TOML, e.g. configs/studies/ag.toml"), out("runs/study"),
+             opt("--fresh", action="store_true", help="start over (default: resume)"),
+             FORCE, QUIET)),
+    Command("calibrate", "fit grid parameters to test targets (linear static, non-linear "
+            "static or dynamic path)", "jaxdem.calibrate.cli:cmd_calibrate",
+            (opt("config", help="calibration TOML, e.g. configs/calibrate/ss20_pb.toml"),
+             out("runs/calibrate"),
+             opt("--verify", action="store_true",
+                 help="rerun each target's test dynamically at the answer (20-180 s each)"))),
+    Command("export-vtk", "a saved material, checkpoint or triaxial result as ParaView files "
+            "(.pvd, .vtu)", cmd_export_vtk,
+            (opt("file", help="an HDF5 file: material.h5, checkpoint.h5 or results.h5"), out(),
+             opt("--material", default=None,
+                 help="for a triaxial file: the material it was made from (default: "
+                      "material/material.h5 beside it)"),
+             opt("--member", type=_count(0), default=None,
+                 help="only this ensemble member (default: all, one folder each)"))),
+)
+
+
+def parser(commands=COMMANDS):
     p = argparse.ArgumentParser(prog="jaxdem", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    sub = p.add_subparsers(dest="cmd", required=True)
-    c = sub.add_parser("compress", help="compress a polydisperse Hertz packing between moving walls")
-    c.add_argument("config", nargs="?", default=None, help="TOML file (default: built-in)")
-    c.add_argument("--out", default="runs/compress", help="output folder")
-    _quiet(c)
-    c.set_defaults(fn=cmd_compress)
-    g = sub.add_parser("grid-test", help="grid calibration test (SRT, ASM, MAT) from a grid TOML")
-    g.add_argument("config", help="grid TOML, e.g. configs/grids/ss20_pb.toml")
-    g.add_argument("--test", required=True, choices=("srt", "asm", "mat"))
-    g.add_argument("--out", default="runs/grid-test", help="output folder")
-    g.add_argument("--beam-length", choices=("centre", "radii"), default=None,
-                   help="beam length: centre distance (default) or R1 + R2 [PROP]")
-    g.add_argument("--precision", choices=("float32", "float64"), default=None)
-    _quiet(g), _vtk(g)
-    g.set_defaults(fn=cmd_grid_test)
-    force = "continue or reuse a saved state made by another config or code version (the " \
-            "differences are recorded in summary.json as forced_mismatch)"
-    m = sub.add_parser("genesis", help="material genesis (packing with optional grid) from a material TOML")
-    m.add_argument("config", help="material TOML, e.g. configs/materials/ag.toml")
-    m.add_argument("--out", default="runs/genesis", help="output folder")
-    m.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.h5 if present")
-    m.add_argument("--force", action="store_true", help=force)
-    m.add_argument("--checkpoint-every", type=_count(1), default=20000,
-                   help="steps between checkpoints (default 20000; also at every phase change "
-                        "and on Ctrl-C)")
-    m.add_argument("--n-lim", type=_count(1), default=None,
-                   help="override packing.n_lim (steps per phase)")
-    _quiet(m), _vtk(m)
-    m.set_defaults(fn=cmd_genesis)
-    t = sub.add_parser("triaxial", help="triaxial test (genesis first, or a saved material)")
-    t.add_argument("config", help="triaxial TOML, e.g. configs/triaxial/ag_dry.toml")
-    t.add_argument("--out", default="runs/triaxial", help="output folder")
-    t.add_argument("--material", default=None,
-                   help="a saved material (HDF5) or a material TOML instead of the config's")
-    t.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.h5 if present")
-    t.add_argument("--force", action="store_true", help=force)
-    _quiet(t), _vtk(t)
-    t.set_defaults(fn=cmd_triaxial)
-    st = sub.add_parser("study", help="several triaxial cases, a summary table and gain factors")
-    st.add_argument("config", help="study TOML, e.g. configs/studies/ag.toml")
-    st.add_argument("--out", default="runs/study", help="output folder")
-    st.add_argument("--fresh", action="store_true", help="start over (default: resume)")
-    st.add_argument("--force", action="store_true", help=force)
-    _quiet(st)
-    st.set_defaults(fn=cmd_study)
-    e = sub.add_parser("export-vtk", help="a saved material, checkpoint or triaxial result as "
-                                          "ParaView files (.pvd, .vtu)")
-    e.add_argument("file", help="an HDF5 file: material.h5, checkpoint.h5 or results.h5")
-    e.add_argument("--out", required=True, help="output folder")
-    e.add_argument("--material", default=None,
-                   help="for a triaxial file: the material it was made from (default: "
-                        "material/material.h5 beside it)")
-    e.add_argument("--member", type=_count(0), default=None,
-                   help="only this ensemble member (default: all, one folder each)")
-    e.set_defaults(fn=cmd_export_vtk)
-    from jaxdem.calibrate.cli import add_parser as add_calibrate
-    add_calibrate(sub)
+    sub = p.add_subparsers(dest="cmd", required=True, metavar="COMMAND")
+    for c in commands:
+        sp = sub.add_parser(c.name, help=c.help, description=c.help)
+        for o in c.options:
+            sp.add_argument(*o.flags, **o.kw)
+        sp.set_defaults(command=c)
     return p
 
 
@@ -257,7 +286,7 @@ def main(argv=None):
     from jaxdem.validation import ConfigError
     again = "the same command again" if args.cmd == "study" else "the same command with --resume"
     try:
-        return args.fn(args)
+        return args.command.function()(args)
     except ConfigError as exc:
         _say(f"configuration error: {exc}")
         return BAD_INPUT

@@ -113,9 +113,10 @@ class Scene:
         if self.local_damping and self.viscous_damping:
             raise V.ConfigError("scene: local_damping and viscous_damping are exclusive; "
                                 "choose one (bodies.damping is alpha for local, zeta for viscous)")
-        names = [i.name for i in self.interactions]
+        names = [i.name for i in self.interactions] + [b.name for b in self.bonds]
         if len(set(names)) != len(names):
-            raise V.ConfigError(f"scene.interactions: duplicate names {names}")
+            raise V.ConfigError(f"scene.interactions and scene.bonds: duplicate names {names} "
+                                "(each interaction is addressed by its name)")
         pairs = [tuple(sorted(i.groups)) for i in self.interactions]
         if len(set(pairs)) != len(pairs):
             raise V.ConfigError(f"scene.interactions: two laws for the same group pair {pairs}")
@@ -159,10 +160,11 @@ class Energy:
 class System:
     """Dynamic state of one specimen (add a leading axis for a vmapped batch).
 
-    pairs: one PairList per scene interaction, in scene order; params: {interaction name:
-    its law's params pytree}. bonds: one BondList per scene bond interaction, in scene
-    order; bond_params: {bond interaction name: its law's params}. Change a value with
-    `with_params`.
+    pairs: {interaction name: its PairList}; params: {interaction name: its law's params
+    pytree}. bonds: {bond interaction name: its BondList}; bond_params: {bond interaction
+    name: its law's params}. Change a parameter with `with_params`. Code that visits every
+    interaction loops over the scene's (scene.interactions, scene.bonds: the order forces
+    are summed in) and looks each one up by name.
     plane_history (N,P) and cyl_history (N,C): ball-wall contact history.
     x_ref (N,3): positions when the pair lists were built. wall_near (K,) int32: the bodies
     that can reach a wall before the next rebuild (empty slots N), the only ones evaluated
@@ -182,9 +184,9 @@ class System:
     """
     bodies: Spheres
     walls: Walls
-    pairs: tuple
+    pairs: dict
     params: dict
-    bonds: tuple
+    bonds: dict
     bond_params: dict
     plane_history: PairHistory
     cyl_history: PairHistory
@@ -323,8 +325,8 @@ def make_system(scene: Scene, bodies: Spheres, walls: Walls | None = None, param
     dtype = bodies.position.dtype
     n = bodies.n
     zero = jnp.zeros((), dtype)
-    pairs = tuple(PairList(jnp.full((2, 0), n, jnp.int32), PairHistory.zeros(0, dtype))
-                  for _ in scene.interactions)
+    pairs = {inter.name: PairList(jnp.full((2, 0), n, jnp.int32), PairHistory.zeros(0, dtype))
+             for inter in scene.interactions}
     return System(bodies=bodies, walls=walls, pairs=pairs, params=params,
                   bonds=bond_lists, bond_params=bond_params,
                   plane_history=_wall_history(n, walls.n_planes, dtype),
@@ -340,12 +342,12 @@ def make_system(scene: Scene, bodies: Spheres, walls: Walls | None = None, param
 
 
 def check_bonds(scene, bodies, bonds, bond_params):
-    """(bond lists in scene order, bond params by name)."""
+    """(bond lists by name, bond params by name)."""
     from jaxdem.contacts.bonds import BondState
     from jaxdem.neighbors.pairs import BondList
     bonds = by_name(scene.bonds, bonds, "bonds")
     bond_params = by_name(scene.bonds, bond_params, "bond_params")
-    out = []
+    out = {}
     x = np.asarray(bodies.position)
     dtype = bodies.position.dtype
     for inter in scene.bonds:
@@ -366,8 +368,8 @@ def check_bonds(scene, bodies, bonds, bond_params):
         z = jnp.zeros((b,), dtype)
         state = BondState(z, jnp.zeros((b, 3), dtype), z, jnp.zeros((b, 3), dtype),
                           jnp.asarray(t, dtype), jnp.zeros((b,), bool))
-        out.append(BondList(jnp.asarray(idx, jnp.int32), state))
-    return tuple(out), bond_params
+        out[inter.name] = BondList(jnp.asarray(idx, jnp.int32), state)
+    return out, bond_params
 
 
 def _wall_history(n, w, dtype):

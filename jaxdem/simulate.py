@@ -170,48 +170,50 @@ class Simulation:
         self._run, self._init, self._refresh = _compiled(scene, record, self.chunk, batched)
         systems = _batched(system, batched)
         group = np.asarray(systems.bodies.group[0])
-        bonded = [np.asarray(bl.idx[0]) for bl in systems.bonds]
+        bonded = [np.asarray(systems.bonds[b.name].idx[0]) for b in scene.bonds]
         bonded = np.concatenate(bonded, axis=1) if bonded else None
         # group pairs that bonds join: only lists that can hold such pairs need the exclusion
         # table (it costs a compare per candidate and partner in every rebuild)
         bonded_groups = (set() if bonded is None else
                          {tuple(sorted(p)) for p in zip(group[bonded[0]].tolist(), group[bonded[1]].tolist())})
-        self.finders, self._finder_args = [], []
+        # one neighbour finder per pair interaction, by name (as System.pairs)
+        self.finders, self._finder_args = {}, {}
         for inter in scene.interactions:
             cut = max(interaction_cutoff(inter, jax.tree_util.tree_map(lambda a: a[k], systems.bodies))
                       for k in range(systems.dt.shape[0]))
-            self._finder_args.append(dict(
+            self._finder_args[inter.name] = dict(
                 lo=scene.domain_lo, hi=scene.domain_hi, cut=cut, group=group,
                 groups=inter.groups, multiplier=capacity_multiplier, n=len(group),
                 exclude=bonded if tuple(sorted(inter.groups)) in bonded_groups else None,
-                pair_multiplier=pair_multiplier))
-            self.finders.append(_finder(skin=scene.skin, **self._finder_args[-1]))
+                pair_multiplier=pair_multiplier)
+            self.finders[inter.name] = _finder(skin=scene.skin, **self._finder_args[inter.name])
         xs, rs = systems.bodies.position, systems.bodies.radius
-        self.nbrs = [f.allocate(xs) for f in self.finders]
+        self.nbrs = {k: f.allocate(xs) for k, f in self.finders.items()}
         self.rebuilds, self.reallocations = 0, 0
         w = systems.walls
         self.wall_capacity = None if near_walls and (w.n_planes or w.n_cylinders) else 0   # 0: off
-        resumed = int(systems.step[0]) > 0 and all(p.idx.shape[-1] for p in systems.pairs)
+        resumed = int(systems.step[0]) > 0 and all(p.idx.shape[-1] for p in systems.pairs.values())
         if resumed and not relist:
             # a saved run (checkpoint, material): its lists and x_ref are still valid, and
             # keeping them (not a fresh list in another order) makes the resumed run bit-exact
             self.adopt(systems)
             return
-        idxs = [f.compact(xs, rs, nb, grow=True, keep=self._bridges(k, systems))[0]
-                for k, (f, nb) in enumerate(zip(self.finders, self.nbrs))]
-        pairs = tuple(PairList(idx, _blank_history(idx, xs.dtype)) for idx in idxs)
         remap = _remapper(xs.shape[1])
-        # keep any history the caller supplied
-        pairs = tuple(remap(old, idx) if old.idx.shape[-1] else new
-                      for old, idx, new in zip(systems.pairs, idxs, pairs))
+        pairs = {}
+        for k, f in self.finders.items():
+            idx = f.compact(xs, rs, self.nbrs[k], grow=True, keep=self._bridges(k, systems))[0]
+            old = systems.pairs[k]
+            # keep any history the caller supplied
+            pairs[k] = (remap(old, idx) if old.idx.shape[-1]
+                        else PairList(idx, _blank_history(idx, xs.dtype)))
         systems = self._wall_list(systems.replace(pairs=pairs, x_ref=xs))
         self.systems = self._init(systems) if not int(systems.step[0]) else systems
 
     def adopt(self, systems):
         """Take over saved systems (a checkpoint) with their pair lists: later rebuilds keep
         each list's size, as the run that saved them did (list size = capacity)."""
-        for f, p in zip(self.finders, systems.pairs):
-            f.capacity = int(p.idx.shape[-1])
+        for k, f in self.finders.items():
+            f.capacity = int(systems.pairs[k].idx.shape[-1])
         if self.wall_capacity != 0 and systems.wall_near.shape[-1]:
             self.wall_capacity = int(systems.wall_near.shape[-1])
         else:
@@ -240,9 +242,10 @@ class Simulation:
 
     # -- neighbor maintenance -------------------------------------------------------------
     def _bridges(self, k, systems, extra=None):
-        """Pairs that interaction k's next list must hold whatever their distance: on a wet
-        interaction, every pair whose bridge holds (and `extra`, (B, 2, K)); else None."""
-        if not self.scene.interactions[k].wet:
+        """Pairs that interaction k's (a name) next list must hold whatever their distance:
+        on a wet interaction, every pair whose bridge holds (and `extra`, (B, 2, K)); else
+        None."""
+        if not {i.name: i for i in self.scene.interactions}[k].wet:
             return None
         plist = systems.pairs[k]
         n = systems.bodies.position.shape[1]
@@ -251,7 +254,7 @@ class Simulation:
         return held if extra is None else jnp.concatenate([held, extra.astype(jnp.int32)], -1)
 
     def pairs_within(self, k, gap):
-        """(B, 2, P) pairs of interaction k whose gap is below `gap` now (a one-off search
+        """(B, 2, P) pairs of interaction k (a name) whose gap is below `gap` now (a one-off search
         with the skin widened to the gap; empty slots N)."""
         f = _finder(skin=float(gap) + 1e-12, **self._finder_args[k])
         xs, rs = self.systems.bodies.position, self.systems.bodies.radius
@@ -259,12 +262,13 @@ class Simulation:
 
     def rebuild(self, bridges=None):
         """New pair lists at the current positions. bridges: {interaction: (B, 2, K) pairs}
-        that a wet interaction's list must hold from now on (make_wet)."""
+        (by interaction name) that a wet interaction's list must hold from now on
+        (make_wet)."""
         xs = self.systems.bodies.position
         remap = _remapper(xs.shape[1])
-        pairs = []
+        pairs = {}
         rs = self.systems.bodies.radius
-        for k, f in enumerate(self.finders):
+        for k, f in self.finders.items():
             new, overflow = f.rebuild(xs, self.nbrs[k])
             if overflow:        # jax-md's candidate buffer: reallocate it, never truncate
                 new = f.allocate(xs)
@@ -275,8 +279,8 @@ class Simulation:
             if overflow:        # our pair capacity: grow it
                 idx, _ = f.compact(xs, rs, new, grow=True, keep=keep)
                 self.reallocations += 1
-            pairs.append(remap(self.systems.pairs[k], idx))
-        self.systems = self._wall_list(self.systems.replace(pairs=tuple(pairs), x_ref=xs))
+            pairs[k] = remap(self.systems.pairs[k], idx)
+        self.systems = self._wall_list(self.systems.replace(pairs=pairs, x_ref=xs))
         self.rebuilds += 1
 
     def apply(self, fn, *member_args):

@@ -166,8 +166,9 @@ def bond_response(scene, system, q):
     force = jnp.zeros((b.n, 6), dtype)
     stiff = jnp.zeros((b.n, 2), dtype)
     one = jnp.ones((), dtype)
-    for inter, blist in zip(scene.bonds, system.bonds):
-        s, _ = _bond_contacts(inter, system.bond_params[inter.name], _at_rest(blist), body, one)
+    for inter in scene.bonds:
+        s, _ = _bond_contacts(inter, system.bond_params[inter.name],
+                              _at_rest(system.bonds[inter.name]), body, one)
         force = force + jnp.concatenate([s.force, s.moment], -1)
         stiff = stiff + s.stiffness
     return force, stiff
@@ -298,7 +299,7 @@ def internal_force(scene, system, q, substeps=DEFAULT_SUBSTEPS):
     one = jnp.ones((), dtype)
     u, th = q[:, :3], q[:, 3:]
     pairs = tuple((inter, system.bond_params[inter.name]) for inter in scene.bonds)
-    blists0 = tuple(_at_rest(bl) for bl in system.bonds)
+    blists0 = tuple(_at_rest(system.bonds[inter.name]) for inter in scene.bonds)
 
     def step(blists, k):
         s = (k + 0.5) / substeps

@@ -123,8 +123,8 @@ def test_breakable_bond_breaks_at_its_tensile_strength():
         p = ParallelBondParams(jnp.asarray(EMOD), jnp.asarray(KRAT), jnp.asarray(RB),
                                jnp.asarray(sigma_c), jnp.asarray(float("inf")), jnp.asarray(1.0))
         s = make_system(sc, b, bonds=(np.array([[0], [1]]),), bond_params=(p,), dt=1e-7)
-        rec = Simulation(sc, s, record=lambda s: (s.bonds[0].state.fn[0],
-                                                  s.bonds[0].state.broken[0])).run(3000)
+        rec = Simulation(sc, s, record=lambda s: (s.bonds["b"].state.fn[0],
+                                                  s.bonds["b"].state.broken[0])).run(3000)
         fn, broken = rec[0][:, 0], rec[1][:, 0]
         assert bool(broken[-1]) == should_break
         if should_break:

@@ -220,10 +220,10 @@ def test_verify_reruns_the_target_test_dynamically(tmp_path, srt_tests):
 def _optional_paths():
     """{path: whether this build has it} for the two paths beyond the linear static one."""
     import inspect
-    from jaxdem.procedures import grid_statics as GS
+    from jaxdem.procedures.grid_tests import static as GS
     has = {"static-nonlinear": "nonlinear" in inspect.signature(GS.StaticGridTest).parameters}
     try:
-        import jaxdem.procedures.grid_dynamic  # noqa: F401
+        import jaxdem.procedures.grid_tests.dynamic  # noqa: F401
         has["dynamic"] = True
     except ImportError:
         has["dynamic"] = False
@@ -231,12 +231,12 @@ def _optional_paths():
 
 
 def test_path_selection_builds_the_named_model_or_names_the_path(srt_tests):
-    """path = "static" builds grid_statics.StaticGridTest (linear); "static-nonlinear" and
-    "dynamic" build StaticGridTest(nonlinear=True) / grid_dynamic.DynamicGridTest when this
+    """path = "static" builds grid_tests.StaticGridTest (linear); "static-nonlinear" and
+    "dynamic" build StaticGridTest(nonlinear=True) / grid_tests.DynamicGridTest when this
     build has them (with the same parameter names and config values) and otherwise raise a
     ConfigError naming `path`; an unknown path is a ConfigError naming it."""
     from jaxdem.calibrate.core import make_test
-    from jaxdem.procedures import grid_statics as GS
+    from jaxdem.procedures.grid_tests import static as GS
     st = srt_tests["srt"]
     assert isinstance(st, GS.StaticGridTest) and not getattr(st, "nonlinear", False)
     with pytest.raises(ConfigError, match="path"):
@@ -248,7 +248,7 @@ def test_path_selection_builds_the_named_model_or_names_the_path(srt_tests):
             if path == "static-nonlinear":
                 assert isinstance(obj, GS.StaticGridTest) and obj.nonlinear
             else:
-                from jaxdem.procedures.grid_dynamic import DynamicGridTest
+                from jaxdem.procedures.grid_tests.dynamic import DynamicGridTest
                 assert isinstance(obj, DynamicGridTest)
             assert {k: float(v) for k, v in obj.values0.items()} == \
                 {k: float(v) for k, v in st.values0.items()}

@@ -76,7 +76,7 @@ def test_sliding_contact_reaches_coulomb_limit():
     import dataclasses
     sc = dataclasses.replace(sc, local_damping=True)
     s = s.replace(bodies=b)
-    rec = Simulation(sc, s, record=lambda s: dict(fs=s.pairs[0].history.shear[0],
+    rec = Simulation(sc, s, record=lambda s: dict(fs=s.pairs["gg"].history.shear[0],
                                                   x=s.bodies.position, slip=s.energy.slip)).run(20000)
     fs = np.linalg.norm(rec["fs"][:, 0], axis=-1)
     x = rec["x"][:, 0]

@@ -342,7 +342,7 @@ def test_grid_embedment_bonds_follow_the_grains(tmp_path):
     scene, systems, info, grid = G.build(cfg)
     s = G.member_system(systems, 0)
     n = info["n_grains"]
-    idx = np.asarray(s.bonds[0].idx)
+    idx = np.asarray(s.bonds["grid"].idx)
     assert idx.min() >= n and idx.max() == n + grid.n_balls - 1
     np.testing.assert_array_equal(idx - n, grid.bonds.T)
     assert np.asarray(s.bodies.fixed)[n:].all() and not np.asarray(s.bodies.fixed)[:n].any()

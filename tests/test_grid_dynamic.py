@@ -1,4 +1,4 @@
-"""The grid calibration tests as pure dynamic runs (jaxdem/procedures/grid_dynamic.py) and
+"""The grid calibration tests as pure dynamic runs (jaxdem/procedures/grid_tests/dynamic.py) and
 the nested-checkpointed rollout (jaxdem/simulate.py): values against the static solution,
 derivatives through the whole SRT against central finite differences.
 
@@ -15,8 +15,8 @@ import pytest
 from jaxdem.bodies import GRID, make_spheres
 from jaxdem.contacts.bonds import ParallelBondParams
 from jaxdem.grid import generate_grid_set
-from jaxdem.procedures import grid_dynamic as GD
-from jaxdem.procedures import grid_statics as GS
+from jaxdem.procedures.grid_tests import dynamic as GD
+from jaxdem.procedures.grid_tests import static as GS
 from jaxdem.procedures import grid_tests as GT
 from jaxdem.scene import BondInteraction, Scene, TimestepPolicy, make_system, with_params
 from jaxdem.simulate import prepare, rollout
@@ -62,7 +62,7 @@ def check_against_fd(fn, grad, values, tol=1e-4, floor=1e-6):
 
 @pytest.mark.validation
 def test_interface_mirrors_the_static_test(beam_srt):
-    """The outputs are grid_statics.OUTPUTS' keys plus diagnostics, values0 the named
+    """The outputs are grid_tests.OUTPUTS' keys plus diagnostics, values0 the named
     parameters, the step count and dt fixed at set-up: a whole number of steps per sample,
     dt at most `safety` of the stiffness bound, 1 % strain the last sample."""
     grid, tcfg, dt, fn = beam_srt
@@ -79,7 +79,7 @@ def test_interface_mirrors_the_static_test(beam_srt):
 @pytest.mark.validation
 def test_srt_agrees_with_the_static_solution(beam_srt):
     """SRT force at 1 % and the fitted stiffness against the linear static solution
-    (grid_statics), which the driver reproduces to 0.001 % on this grid (results/statics.md).
+    (grid_tests.static), which the driver reproduces to 0.001 % on this grid (results/statics.md).
     Within 0.1 %: at 1 m/s the viscous damping acts on the velocity relative to the pull's
     quasi-static field (frame 'static'), so what is left is inertia and the geometric
     non-linearity at 1 % strain (measured +0.011 % and -0.039 %). Damping relative to rest

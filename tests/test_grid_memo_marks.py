@@ -11,6 +11,7 @@ import pytest  # noqa: E402
 
 from jaxdem import validation as V  # noqa: E402
 from jaxdem.procedures import grid_tests as GT  # noqa: E402
+from jaxdem.procedures.grid_tests.figures import _mark_memo  # noqa: E402
 
 GRIDS = os.path.join(os.path.dirname(__file__), "..", "configs", "grids")
 
@@ -52,7 +53,7 @@ def test_the_memo_target_is_drawn_where_it_belongs():
     modulus = GT.GridTestConfig(memo_output="effective_modulus_Pa", memo_value=4.0e7)
     for cfg, slope in ((force, None), (stiff, 2e5 * 0.08), (modulus, 2 * 1e4)):
         fig, ax = plt.subplots()
-        GT._mark_memo(ax, out, cfg)
+        _mark_memo(ax, out, cfg)
         (line,) = ax.lines
         x, y = line.get_data()
         assert line.get_label().startswith("memo: ")
@@ -62,6 +63,6 @@ def test_the_memo_target_is_drawn_where_it_belongs():
             np.testing.assert_allclose(y[-1] / (x[-1] / 100), slope, rtol=1e-12)
         plt.close(fig)
     fig, ax = plt.subplots()
-    GT._mark_memo(ax, out, GT.GridTestConfig())
+    _mark_memo(ax, out, GT.GridTestConfig())
     assert not ax.lines
     plt.close(fig)

@@ -29,7 +29,7 @@ def test_bonded_pairs_get_no_unbonded_contact():
     s = make_system(sc, b, params=(linear_params(5e8, 2.0, 0.5),), bonds=(grid.bonds.T,),
                     bond_params=(p,))
     sim = Simulation(sc, s)
-    idx = np.asarray(sim.system.pairs[0].idx)
+    idx = np.asarray(sim.system.pairs["grid-grid"].idx)
     listed = {(int(i), int(j)) for i, j in idx.T if i < n}
     bonded = {(int(i), int(j)) for i, j in grid.bonds}
     assert listed and not (listed & bonded)

@@ -88,7 +88,7 @@ def test_units_are_attributes_and_unknown_ones_are_absent(system, tmp_path):
             assert name not in units, name
     # the same field name with another meaning elsewhere in the tree
     assert unit_of("system/bond_params/rib/shear") == "Pa"
-    assert unit_of("system/bonds/0/state/mb") == "N m"
+    assert unit_of("system/bonds/rib/state/mb") == "N m"
     assert unit_of("system/pairs/grain-grain/history/shear") == "N"
     assert unit_of("history/shear") is None and unit_of("history/strain") is None
 

@@ -175,7 +175,7 @@ def test_stress_two_pressed_balls(pressed_pair):
 
     # contact_forces itself: the one active slot carries the force the step put on body 1
     # (no walls, no gravity: it is the whole resultant), 1e-12; overlap = delta
-    (c,) = jax.jit(partial(contact_forces, sc))(s)
+    (c,) = jax.jit(partial(contact_forces, sc))(s).values()
     k = int(np.argmax(np.asarray(c.valid)))
     assert int(np.sum(np.asarray(c.valid))) == 1 and (int(c.i[k]), int(c.j[k])) == (0, 1)
     np.testing.assert_allclose(np.asarray(c.force[k]), np.asarray(s.bodies.force[1]), rtol=1e-12)
@@ -214,14 +214,15 @@ def test_bond_contacts_count_in_stress():
                         params=(linear_params(5e8, 2.0, 0.5),),
                         bond_inters=(BondInteraction("grid", "pbond"),),
                         bonds=(np.array([[0], [1]]),), bond_params=(pb,))
-    bl = s.bonds[0]
-    s = s.replace(bonds=(bl.replace(state=bl.state.replace(fn=jnp.array([t]))),))
+    bl = s.bonds["grid"]
+    s = s.replace(bonds={"grid": bl.replace(state=bl.state.replace(fn=jnp.array([t])))})
     rm = 0.02
     m = measure(sc, s, region([0.005, 0, 0], rm))
     assert float(m.stress[0, 0, 0]) == pytest.approx(t * d / ball_volume(rm), rel=1e-12)
     assert int(m.n_contacts[0]) == 1 and float(m.coordination[0]) == 1.0
-    broken = s.bonds[0].state.replace(broken=jnp.array([True]))
-    m = measure(sc, s.replace(bonds=(s.bonds[0].replace(state=broken),)), region([0.005, 0, 0], rm))
+    broken = s.bonds["grid"].state.replace(broken=jnp.array([True]))
+    m = measure(sc, s.replace(bonds={"grid": s.bonds["grid"].replace(state=broken)}),
+                region([0.005, 0, 0], rm))
     assert float(m.stress[0, 0, 0]) == 0.0 and int(m.n_contacts[0]) == 0
 
 
@@ -240,7 +241,8 @@ def chain():
                         params=(hill_params(), linear_params(5e8, 2.0, 0.5)))
     gg = jnp.array([[0, 3], [1, 3]], jnp.int32)
     gs = jnp.array([[1, 0], [2, 2]], jnp.int32)
-    pairs = tuple(PairList(idx, PairHistory.zeros(2, jnp.float64)) for idx in (gg, gs))
+    pairs = {name: PairList(idx, PairHistory.zeros(2, jnp.float64))
+             for name, idx in (("gg", gg), ("gs", gs))}
     return sc, s.replace(pairs=pairs), r
 
 

@@ -18,7 +18,7 @@ def _contacts(sim):
     s = sim.system
     x = np.asarray(s.bodies.position)
     r = np.asarray(s.bodies.radius)
-    idx = np.asarray(s.pairs[0].idx)
+    idx = np.asarray(s.pairs["gg"].idx)
     n = len(r)
     got = set()
     for i, j in idx.T:
@@ -36,12 +36,12 @@ def test_pairs_match_brute_force_through_motion_and_overflow():
     x = s.bodies.position
     loose = s.replace(bodies=s.bodies.replace(position=x * 1.3), x_ref=x * 1.3)
     sim = Simulation(sc, loose, capacity_multiplier=1.0)
-    small = sim.nbrs[0].idx.shape[-1], sim.finders[0].capacity
+    small = sim.nbrs["gg"].idx.shape[-1], sim.finders["gg"].capacity
     sim.systems = sim.systems.replace(bodies=sim.systems.bodies.replace(position=x[None]))
     sim.rebuild()
     # both the jax-md candidate buffer and our pair list overflowed and were regrown
     assert sim.reallocations == 2
-    assert sim.nbrs[0].idx.shape[-1] > small[0] and sim.finders[0].capacity > small[1]
+    assert sim.nbrs["gg"].idx.shape[-1] > small[0] and sim.finders["gg"].capacity > small[1]
     sim.apply(lambda s: s)
     got, ref = _contacts(sim)
     assert len(ref) > 300 and got == ref
@@ -80,7 +80,7 @@ def test_rebuild_every_step_gives_the_same_trajectory():
         b.run(1)
         b.rebuild()
     xa, xb = np.asarray(a.system.bodies.position), np.asarray(b.system.bodies.position)
-    fa = np.asarray(a.system.pairs[0].history.shear)
+    fa = np.asarray(a.system.pairs["gg"].history.shear)
     assert np.abs(fa).max() > 0                       # shear history is in play
     # 300 chaotic steps amplify round-off; 1e-9 m is 1e-7 of a grain diameter
     assert np.abs(xa - xb).max() < 1e-9
@@ -104,7 +104,7 @@ def test_wet_bridges_stay_in_the_contact_range_list_until_they_rupture():
     def state(sim):
         s = sim.system
         x, r = np.asarray(s.bodies.position), np.asarray(s.bodies.radius)
-        idx, m = np.asarray(s.pairs[0].idx), np.asarray(s.pairs[0].history.moisture)
+        idx, m = np.asarray(s.pairs["gg"].idx), np.asarray(s.pairs["gg"].history.moisture)
         n = len(r)
         real = idx[0] < n
         pairs = {(int(i), int(j)) for i, j in idx[:, real].T}

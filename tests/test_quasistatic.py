@@ -69,7 +69,7 @@ def test_a_triaxial_too_fast_to_mean_anything_is_refused_before_genesis(kw, fiel
     the value and the limit."""
     def no_genesis(*a, **k):
         raise Compiled("prepare_material ran before the refusal")
-    monkeypatch.setattr(T, "prepare_material", no_genesis)
+    monkeypatch.setattr("jaxdem.procedures.triaxial.run.prepare_material", no_genesis)
     cfg = T.load_triaxial_config(AG_DRY)
     cfg = dataclasses.replace(cfg, test=dataclasses.replace(cfg.test, **kw))
     with pytest.raises(V.ConfigError, match=field) as exc:
@@ -126,7 +126,7 @@ def test_the_driver_refuses_a_member_before_it_builds_the_simulation(member, fie
     ensemble inputs) before its Simulation exists."""
     def no_sim(*a, **k):
         raise Compiled("the simulation was built before the refusal")
-    monkeypatch.setattr(T, "Simulation", no_sim)
+    monkeypatch.setattr("jaxdem.procedures.triaxial.phases.Simulation", no_sim)
     scene, systems = _specimen(2)
     test = T.TestConfig(strain_rate=0.5, stages=(-1.0, -1.0, 2.0))
     with pytest.raises(V.ConfigError, match=field):
@@ -158,7 +158,7 @@ def test_a_grid_pull_too_fast_to_mean_anything_is_refused_before_the_grid_exists
         path, test, velocity, monkeypatch):
     def no_grid(*a, **k):
         raise Compiled("the grid was generated before the refusal")
-    monkeypatch.setattr(GT, "generate_grid_set", no_grid)
+    monkeypatch.setattr(GT.run, "generate_grid_set", no_grid)   # looked up in grid_tests.run
     with pytest.raises(V.ConfigError, match="velocity") as exc:
         GT.run_grid_test(path, test, velocity=velocity)
     msg = str(exc.value)

@@ -63,16 +63,17 @@ def made(tmp_path_factory):
     cfg_path.write_text(SMALL_TOML)
     cfg = G.load_material_config(str(cfg_path))
     out = root / "material"
-    real = G.save_material
+    from jaxdem.procedures.genesis import run as GR      # run_genesis looks save_material up there
+    real = GR.save_material
 
     def interrupted(*a, **k):
         raise KeyboardInterrupt
-    G.save_material = interrupted
+    GR.save_material = interrupted
     try:
         with pytest.raises(KeyboardInterrupt):
             G.run_genesis(cfg, str(out), progress=False)
     finally:
-        G.save_material = real
+        GR.save_material = real
     assert (out / "summary.json").exists() and not (out / "material.h5").exists()
     assert (out / "checkpoint.h5").exists()      # the finished phases' checkpoint
     summary, _ = G.run_genesis(cfg, str(out), progress=False, resume=True)

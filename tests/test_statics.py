@@ -1,5 +1,5 @@
 """Linear static solver for bonded scenes (jaxdem/statics.py) and the static grid tests
-(jaxdem/procedures/grid_statics.py): closed forms, the dynamic driver, implicit gradients."""
+(jaxdem/procedures/grid_tests/static.py): closed forms, the dynamic driver, implicit gradients."""
 import os
 
 import jax
@@ -11,7 +11,7 @@ from jaxdem import statics as S
 from jaxdem.bodies import GRID, make_spheres
 from jaxdem.contacts.bonds import BeamParams, ParallelBondParams
 from jaxdem.grid import generate_grid_set
-from jaxdem.procedures import grid_statics as GS
+from jaxdem.procedures.grid_tests import static as GS
 from jaxdem.procedures import grid_tests as GT
 from jaxdem.scene import BondInteraction, Scene, TimestepPolicy, make_system, with_params
 

@@ -12,7 +12,7 @@ from jaxdem import statics as S
 from jaxdem.bodies import GRID, make_spheres
 from jaxdem.contacts.bonds import BeamParams
 from jaxdem.grid import generate_grid_set
-from jaxdem.procedures import grid_statics as GS
+from jaxdem.procedures.grid_tests import static as GS
 from jaxdem.procedures import grid_tests as GT
 from jaxdem.scene import BondInteraction, Scene, TimestepPolicy, make_system, with_params
 

@@ -22,6 +22,7 @@ from jaxdem.dynamics.controllers import control_strain, init_controls
 from jaxdem.dynamics.step import make_step
 from jaxdem.procedures import genesis as G
 from jaxdem.procedures import triaxial as T
+from jaxdem.procedures.triaxial import analysis as TA
 from jaxdem.contacts import hill_params
 from jaxdem.scene import PairInteraction, Scene, TimestepPolicy, make_system
 
@@ -170,7 +171,7 @@ def test_resilient_modulus_matches_the_trace(dry_run):
         assert out["resilient_modulus_measured_Pa_unavailable"]
     else:
         # the peak is the last loading record, the end the zero crossing (or the last record)
-        r = T._member(rec, 0)
+        r = TA._member(rec, 0)
         ron = np.nonzero(r["stage"] >= 0)[0]
         pk = ron[np.nonzero(r["stage"][ron] == 0)[0][-1]]
         ms = r["meas_stress"][pk]
@@ -305,7 +306,7 @@ def test_wetting_bridges_the_close_pairs_and_later_contacts_stay_dry(material):
     x, r = np.asarray(s.bodies.position), np.asarray(s.bodies.radius)
     d = np.linalg.norm(x[:, None] - x[None], axis=-1) - r[:, None] - r[None]
     expect = int(np.sum(np.triu(d <= TEST.wet_gap, 1)))
-    plist = s.pairs[0]
+    plist = s.pairs["grain-grain"]
     wet = int(np.sum(np.asarray(plist.history.moisture) == WET))
     assert wet == expect > 0
     tri.run()

@@ -1,5 +1,5 @@
 """Derivatives of the resilient modulus through the differentiable load-unload cycle
-(jaxdem.procedures.triaxial_grad): forward mode, reverse mode and central differences agree.
+(jaxdem.procedures.triaxial.grad): forward mode, reverse mode and central differences agree.
 
 The specimen is a stand-in small enough to compile and run in seconds: 32 grains on a
 jittered face-centred cubic lattice (radii +-0.2 %, so neighbours overlap by up to ~4e-3 R
@@ -18,7 +18,7 @@ from jaxdem.bodies import box_walls, make_spheres
 from jaxdem.dynamics.controllers import init_controls
 from jaxdem.dynamics.integrate import viscous_damping
 from jaxdem.dynamics.step import restart
-from jaxdem.procedures import triaxial_grad as TG
+from jaxdem.procedures.triaxial import grad as TG
 from jaxdem.contacts import hill_params
 from jaxdem.scene import PairInteraction, Scene, TimestepPolicy, make_system
 

@@ -40,7 +40,7 @@ def test_wet_bridge_ruptures_at_twice_the_smaller_radius():
     b = s.bodies.replace(fixed=jnp.asarray(fixed), prescribed=jnp.asarray(presc),
                          velocity=jnp.asarray([[0, 0, 0], [3.13, 0, 0.0]]))
     sim = Simulation(sc, s.replace(bodies=b), record=lambda s: dict(
-        state=s.pairs[0].history.moisture[0], f=s.bodies.force[1, 0],
+        state=s.pairs["gg"].history.moisture[0], f=s.bodies.force[1, 0],
         gap=s.bodies.position[1, 0] - s.bodies.position[0, 0] - 12.5e-3))
     make_wet(sim, 2e5, 3e-3)
     rec = sim.run(3300)

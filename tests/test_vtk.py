@@ -41,10 +41,10 @@ def _check_frame(d, step, scene, system):
     lists = contact_forces(scene, system)
     x = np.asarray(b.position)
     contacts = read_vtu(os.path.join(d, f"contacts_{step:010d}.vtu"))
-    act = [np.asarray(c.valid) for c in lists[:len(scene.interactions)]]
+    act = [np.asarray(lists[i.name].valid) for i in scene.interactions]
     assert sum(len(c.cells[0].data) if c.cells else 0 for c in [contacts]) == sum(a.sum() for a in act)
     if act and act[0].any():
-        c = lists[0]
+        c = lists[scene.interactions[0].name]
         f = np.asarray(c.force)[act[0]]
         i, j = np.asarray(c.i)[act[0]], np.asarray(c.j)[act[0]]
         np.testing.assert_array_equal(contacts.cells[0].data, np.stack([i, j], 1))

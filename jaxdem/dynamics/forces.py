@@ -188,19 +188,19 @@ def evaluate_contacts(scene, system, dt):
     b = system.bodies
     dtype = b.position.dtype
     sums = ContactSums.zeros(b.n, dtype)
-    new_pairs = []
-    for inter, plist in zip(scene.interactions, system.pairs):
+    new_pairs = {}
+    for inter in scene.interactions:
         with jax.named_scope(f"pair_{inter.law}"):
-            s, plist, _ = _pair_contacts(inter, system.params[inter.name], plist, b, dt,
-                                         scene.skin, scene.timestep.mode == "auto")
+            s, new_pairs[inter.name], _ = _pair_contacts(
+                inter, system.params[inter.name], system.pairs[inter.name], b, dt, scene.skin,
+                scene.timestep.mode == "auto")
         sums = sums + s
-        new_pairs.append(plist)
-    new_bonds = []
-    for inter, blist in zip(scene.bonds, system.bonds):
+    new_bonds = {}
+    for inter in scene.bonds:
         with jax.named_scope(f"bond_{inter.law}"):
-            s, blist = _bond_contacts(inter, system.bond_params[inter.name], blist, b, dt)
+            s, new_bonds[inter.name] = _bond_contacts(inter, system.bond_params[inter.name],
+                                                      system.bonds[inter.name], b, dt)
         sums = sums + s
-        new_bonds.append(blist)
     w = system.walls
     crossed = jnp.zeros((b.n,), bool)
     power = jnp.zeros((), dtype)
@@ -214,7 +214,7 @@ def evaluate_contacts(scene, system, dt):
         with jax.named_scope("cylinder_walls"):
             w, s, cyl_hist, p, cr = _near_walls(_cylinders, b, w, cyl_hist, dt, scene.skin, near)
         sums, power, crossed = sums + s, power + p, crossed | cr
-    system = system.replace(pairs=tuple(new_pairs), bonds=tuple(new_bonds), walls=w,
+    system = system.replace(pairs=new_pairs, bonds=new_bonds, walls=w,
                             plane_history=plane_hist,
                             cyl_history=cyl_hist)
     return system, sums, power, crossed
@@ -278,21 +278,23 @@ class ContactForces:
 def contact_forces(scene, system):
     """Contact forces at the current state, for post-processing (measurement regions).
 
-    One ContactForces per scene pair interaction, then one per scene bond interaction.
-    Evaluated with dt = 0, so the incremental shear / bond forces are the stored ones and
+    {name: ContactForces}: the scene's pair interactions, then its bond interactions (the
+    scene keeps all their names distinct). A jitted call returns the dict in sorted key
+    order: visit it through the scene's interactions, as below. Evaluated with dt = 0, so the incremental shear / bond forces are the stored ones and
     nothing is advanced; the system is not changed. Pure and jittable (scene static)."""
     b = system.bodies
     dt = jnp.zeros((), b.position.dtype)
-    out = []
-    for inter, plist in zip(scene.interactions, system.pairs):
-        g, ic, jc, valid, res = _pair_law(inter, system.params[inter.name], plist, b, dt,
-                                          scene.skin, scene.timestep.mode == "auto")
-        out.append(ContactForces(ic, jc, valid & res.active, res.force, g.point,
-                                 jnp.maximum(-g.gap, 0.0)))
-    for inter, blist in zip(scene.bonds, system.bonds):
-        params = system.bond_params[inter.name]
+    out = {}
+    for inter in scene.interactions:
+        g, ic, jc, valid, res = _pair_law(inter, system.params[inter.name],
+                                          system.pairs[inter.name], b, dt, scene.skin,
+                                          scene.timestep.mode == "auto")
+        out[inter.name] = ContactForces(ic, jc, valid & res.active, res.force, g.point,
+                                        jnp.maximum(-g.gap, 0.0))
+    for inter in scene.bonds:
+        params, blist = system.bond_params[inter.name], system.bonds[inter.name]
         # no strength check: at dt = 0 the state is the stored one, checked when it was made
         g, ic, jc, _, _, f2, _, _, _ = _bond_law(inter, params, blist, b, dt)
-        out.append(ContactForces(ic, jc, g.valid & ~blist.state.broken, f2, g.point,
-                                 jnp.maximum(-g.gap, 0.0)))
+        out[inter.name] = ContactForces(ic, jc, g.valid & ~blist.state.broken, f2, g.point,
+                                        jnp.maximum(-g.gap, 0.0))
     return out

@@ -67,6 +67,15 @@ def save_figure(fig, path, **kw):
     return path
 
 
+def finish_figure(fig, path, dpi=120):
+    """A finished figure: laid out, saved atomically to `path`, closed. Returns the path."""
+    import matplotlib.pyplot as plt
+    fig.tight_layout()
+    save_figure(fig, path, dpi=dpi)
+    plt.close(fig)
+    return path
+
+
 def check_writable(folder):
     """Make `folder` and prove a file can be written there, before any work is done.
     Returns the folder; raises ConfigError naming it and the reason."""

@@ -1,7 +1,7 @@
 """HDF5 storage of pytrees (states, materials, histories) with h5py.
 
 A pytree is stored as one dataset per leaf, named by its path in the tree
-(`system/bodies/position`, `system/pairs/0/history/shear`), with its SI unit as the
+(`system/bodies/position`, `system/pairs/grain-grain/history/shear`), with its SI unit as the
 dataset's `units` attribute where the field's unit is known (UNITS; no attribute
 otherwise), so a file can be read without jaxdem: `read_named(path)` gives every array by
 name. The typed loaders rebuild the structure from a template of the same type

@@ -120,10 +120,10 @@ def frame_data(scene, system):
     x = np.asarray(b.position)
     n = x.shape[0]
     forces = _forces(scene)(system)
-    n_pair = len(scene.interactions)
     contacts, bonds = [], []
     wet_count = np.zeros(n, np.int32)
-    for k, (c, plist) in enumerate(zip(forces[:n_pair], system.pairs)):
+    for k, inter in enumerate(scene.interactions):
+        c, plist = forces[inter.name], system.pairs[inter.name]
         moist = np.asarray(plist.history.moisture)
         contacts.append(_lines(x, c, dict(interaction=np.full(moist.shape, k, np.int32),
                                           moisture=moist.astype(np.int32))))
@@ -131,7 +131,8 @@ def frame_data(scene, system):
         wet = (moist == WET) & (idx[0] < n) & (idx[1] < n)
         np.add.at(wet_count, idx[0][wet], 1)
         np.add.at(wet_count, idx[1][wet], 1)
-    for k, c in enumerate(forces[n_pair:]):
+    for k, inter in enumerate(scene.bonds):
+        c = forces[inter.name]
         size = np.asarray(c.valid).shape
         bonds.append(_lines(x, c, dict(interaction=np.full(size, k, np.int32))))
     keys = ("normal_force", "shear_force", "force", "overlap", "interaction")

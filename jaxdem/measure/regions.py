@@ -95,7 +95,8 @@ def lens_volume(r1, r2, d):
 
 def _all_contacts(scene, system):
     """Every pair and bond slot concatenated: (i, j, active, force, point, overlap)."""
-    lists = contact_forces(scene, system)
+    forces = contact_forces(scene, system)
+    lists = [forces[i.name] for i in scene.interactions + scene.bonds]
     dtype = system.bodies.position.dtype
     if not lists:
         z = jnp.zeros((0,), jnp.int32)

@@ -2,6 +2,8 @@ r"""Post-processing of triaxial-test curves: resilient modulus, dilation onset, 
 
 Definitions follow docs/model.md §7 (triaxial test, resilient modulus, dilation) and the memo
 figures cited there (Fig. 2 for M_R, Fig. 42 for dilation onset, Fig. 47 for the gain factor).
+The gain factor is computed in jaxdem.measure.gain and the helpers every analysis shares in
+jaxdem.measure.results; their public names are importable from here too.
 
 Sign convention: every input and output here is COMPRESSION-POSITIVE (geomechanics):
 
@@ -27,85 +29,18 @@ such entry. `mark_unavailable` writes it, `unavailable_reasons` collects it.
 from __future__ import annotations
 
 import dataclasses
-import math
 
 import numpy as np
 
-from jaxdem.validation import ConfigError, check_finite, check_int, check_range
+# the shared helpers and the gain factor live in sibling modules; re-exported here
+from jaxdem.measure.gain import GainFactor, gain_factor, gain_factor_curve  # noqa: F401
+from jaxdem.measure.results import (_ToDict, _linfit, _pair, _series,  # noqa: F401
+                                    json_safe, mark_unavailable, unavailable_reasons)
+from jaxdem.validation import ConfigError, check_int, check_range
 
 __all__ = ["ResilientModulus", "DilationOnset", "GainFactor", "resilient_modulus",
            "dilation_onset", "gain_factor", "gain_factor_curve", "cycle_branches",
            "to_zero_deviator", "mark_unavailable", "unavailable_reasons", "json_safe"]
-
-# Slack on "is `at` inside a set's porosity range": only absorbs rounding of a midpoint.
-_RANGE_TOL = 1e-12
-
-
-# --------------------------------------------------------------------------- input checks
-
-def _series(name, value, min_len):
-    a = check_finite(name, value)
-    if a.ndim != 1:
-        raise ConfigError(f"{name} must be a 1-D array; got shape {a.shape}")
-    if a.size < min_len:
-        raise ConfigError(f"{name} needs at least {min_len} point(s); got {a.size}")
-    return a
-
-
-def _pair(name_x, x, name_y, y, min_len):
-    x = _series(name_x, x, min_len)
-    y = _series(name_y, y, min_len)
-    if x.size != y.size:
-        raise ConfigError(f"{name_x} and {name_y} must have the same length; "
-                          f"got {x.size} and {y.size}")
-    return x, y
-
-
-def _plain(v):
-    """Numpy scalars/arrays/tuples/dicts -> plain Python values for strict JSON; a non-finite
-    float becomes None."""
-    if isinstance(v, dict):
-        return {str(k): _plain(x) for k, x in v.items()}
-    if isinstance(v, (tuple, list, np.ndarray)):
-        return [_plain(x) for x in v]
-    if v is None or isinstance(v, (bool, str)):
-        return v
-    if isinstance(v, (np.bool_,)):
-        return bool(v)
-    if isinstance(v, (int, np.integer)):
-        return int(v)
-    v = float(v)
-    return v if math.isfinite(v) else None
-
-
-def json_safe(v):
-    """`v` (dicts, lists, numpy values) as plain Python values for strict JSON: nan/inf -> None."""
-    return _plain(v)
-
-
-def mark_unavailable(d, name, reason):
-    """Record in the dict `d` that quantity `name` is unavailable: d[name] = None and
-    d[name + '_unavailable'] = the reason (whitespace collapsed to one line). Returns d."""
-    d[name] = None
-    d[f"{name}_unavailable"] = " ".join(str(reason).split())
-    return d
-
-
-def unavailable_reasons(d):
-    """{name: reason} of the quantities a result dict marks unavailable (its top level)."""
-    return {k[:-len("_unavailable")]: v for k, v in d.items()
-            if k.endswith("_unavailable") and isinstance(v, str)}
-
-
-class _ToDict:
-    def to_dict(self):
-        """Plain values; the `unavailable` field ({name: reason}), if any, becomes the
-        `<name>_unavailable` entries (the values themselves are nan, i.e. None, already)."""
-        d = {f.name: _plain(getattr(self, f.name)) for f in dataclasses.fields(self)
-             if f.name != "unavailable"}
-        for name, reason in getattr(self, "unavailable", {}).items():
-            d[f"{name}_unavailable"] = reason
-        return d
 
 
 # --------------------------------------------------------------------------- resilient modulus
@@ -130,22 +65,6 @@ class ResilientModulus(_ToDict):
     recoverable_strain: float
     n_points: int = 0
     unavailable: dict = dataclasses.field(default_factory=dict)
-
-
-def _linfit(x, y):
-    """Least-squares y = a + b x: (b, stderr of b, r2, mean x, mean y). Centred sums keep the
-    fit accurate when x is a small strain range around a large offset."""
-    xm, ym = x.mean(), y.mean()
-    dx, dy = x - xm, y - ym
-    sxx = float(dx @ dx)
-    b = float(dx @ dy) / sxx
-    res = dy - b * dx
-    ss_res, ss_tot = float(res @ res), float(dy @ dy)
-    n = x.size
-    # n - 2 degrees of freedom: two parameters fitted. With 2 points the fit is exact.
-    stderr = math.sqrt(ss_res / (n - 2) / sxx) if n > 2 else 0.0
-    r2 = 1.0 - ss_res / ss_tot if ss_tot > 0 else 1.0
-    return b, stderr, r2, xm, ym
 
 
 def resilient_modulus(eps_a, sigma_d, fractions=(0.1, 0.25, 0.5, 1.0)) -> ResilientModulus:
@@ -309,102 +228,6 @@ def dilation_onset(eps_a, eps_v, window=5) -> DilationOnset:
     else:  # collinear (flat) triple: no curvature to refine with
         x, y = x1, y1
     return DilationOnset(strain=float(x), eps_v_max=float(y), reached=True, index=k)
-
-
-# --------------------------------------------------------------------------- gain factor
-
-@dataclasses.dataclass(frozen=True)
-class GainFactor(_ToDict):
-    """Geogrid gain factor MR(grid)/MR(no grid) at porosity `at` [memo Fig. 47]. mr_grid and
-    mr_nogrid are the fitted MR (Pa) there; method = (grid, no-grid) fit kinds; extrapolated
-    when `at` lies outside either set's porosity range."""
-    at: float
-    mr_grid: float
-    mr_nogrid: float
-    ratio: float
-    method: tuple
-    extrapolated: bool
-
-
-@dataclasses.dataclass(frozen=True)
-class _Fit:
-    """MR(n) = mr_mean + b (n - n_mean); b = 0 for a constant."""
-    n_mean: float
-    mr_mean: float
-    b: float
-    method: str
-    lo: float
-    hi: float
-
-    def __call__(self, n):
-        return self.mr_mean + self.b * (np.asarray(n, float) - self.n_mean)
-
-
-def _fit_set(pname, porosity, mname, mr):
-    n, m = _pair(pname, porosity, mname, mr, 1)
-    check_range(pname, n, lo=0.0, hi=1.0, hi_open=True)
-    check_range(mname, m, lo=0.0, lo_open=True)
-    lo, hi = float(n.min()), float(n.max())
-    if n.size == 1:
-        return _Fit(lo, float(m[0]), 0.0, "single point", lo, hi)
-    if hi == lo:
-        # Repeats at one porosity carry no slope information: take their mean as constant.
-        return _Fit(lo, float(m.mean()), 0.0, "mean", lo, hi)
-    b, _, _, nm, mm = _linfit(n, m)
-    return _Fit(nm, mm, b, "linear fit", lo, hi)
-
-
-def _fits(porosity_grid, mr_grid, porosity_nogrid, mr_nogrid):
-    return (_fit_set("porosity_grid", porosity_grid, "mr_grid", mr_grid),
-            _fit_set("porosity_nogrid", porosity_nogrid, "mr_nogrid", mr_nogrid))
-
-
-def _ratio(fg, fn, at):
-    mg, mn = fg(at), fn(at)
-    if np.any(mn <= 0):
-        bad = np.atleast_1d(at)[np.argmax(np.atleast_1d(mn) <= 0)]
-        raise ConfigError(f"mr_nogrid: the {fn.method} gives MR <= 0 at porosity {float(bad)!r}; "
-                          f"the ratio is meaningless there")
-    return mg, mn, mg / mn
-
-
-def gain_factor(porosity_grid, mr_grid, porosity_nogrid, mr_nogrid, at=None) -> GainFactor:
-    """Geogrid gain factor MR(grid)/MR(no grid) at EQUAL porosity [docs/model.md §7, memo Fig. 47].
-
-    Each set is (porosity, MR in Pa) points of equal length, >= 1. A set of >= 2 points is fitted
-    MR = a + b n by least squares ('linear fit'); one point is a constant MR ('single point');
-    several points all at one porosity are a constant at their mean ('mean'). Comparing at
-    equal porosity matters because MR rises steeply as porosity falls, so a raw ratio mixes
-    the grid effect with packing differences.
-
-    at: porosity to compare at. Default: the midpoint of the overlap of the two porosity
-    ranges; if they do not overlap, the mean of all porosities (extrapolated=True).
-    extrapolated is also True when `at` lies outside either set's range (by > 1e-12).
-    """
-    fg, fn = _fits(porosity_grid, mr_grid, porosity_nogrid, mr_nogrid)
-    lo, hi = max(fg.lo, fn.lo), min(fg.hi, fn.hi)
-    if at is None:
-        if lo <= hi:
-            at = 0.5 * (lo + hi)
-        else:
-            allp = np.concatenate([np.atleast_1d(np.asarray(porosity_grid, float)),
-                                   np.atleast_1d(np.asarray(porosity_nogrid, float))])
-            at = float(allp.mean())
-    else:
-        at = float(check_range("at", at, lo=0.0, hi=1.0, hi_open=True))
-    extrapolated = bool(lo > hi or any(at < f.lo - _RANGE_TOL or at > f.hi + _RANGE_TOL
-                                       for f in (fg, fn)))
-    mg, mn, r = _ratio(fg, fn, at)
-    return GainFactor(at=float(at), mr_grid=float(mg), mr_nogrid=float(mn), ratio=float(r),
-                      method=(fg.method, fn.method), extrapolated=extrapolated)
-
-
-def gain_factor_curve(porosity_grid, mr_grid, porosity_nogrid, mr_nogrid, porosities):
-    """MR(grid)/MR(no grid) at each of `porosities` (1-D array), with the fits of `gain_factor`."""
-    fg, fn = _fits(porosity_grid, mr_grid, porosity_nogrid, mr_nogrid)
-    p = _series("porosities", porosities, 1)
-    check_range("porosities", p, lo=0.0, hi=1.0, hi_open=True)
-    return _ratio(fg, fn, p)[2]
 
 
 # --------------------------------------------------------------------------- stage split

@@ -177,8 +177,6 @@ def write_figure(rec, summary, out_dir):
     ax.set_ylabel("mean wall pressure on the current faces (kPa)")
     ax.set_title(f"{summary['n_grains']} Hertz grains: final {summary['pressure_Pa']/1e3:.0f} kPa, "
                  f"porosity {summary['porosity_box']:.3f}")
-    fig.tight_layout()
-    from jaxdem.io.atomic import save_figure
-    path = save_figure(fig, os.path.join(out_dir, "pressure.png"), dpi=120)
-    plt.close(fig)
+    from jaxdem.io.atomic import finish_figure
+    path = finish_figure(fig, os.path.join(out_dir, "pressure.png"))
     return path

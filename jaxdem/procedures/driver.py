@@ -144,6 +144,17 @@ class PhaseDriver(abc.ABC):
         if fraction is not None:
             self.hooks.fraction = fraction
 
+    def _due(self, force=False, every=3.0):
+        """Whether a status line is due: progress on, and `every` s since the last one (or
+        forced, at a phase end)."""
+        if not getattr(self, "progress", False):
+            return False
+        now = time.time()
+        if not force and now - getattr(self, "_last", 0.0) < every:
+            return False
+        self._last = now
+        return True
+
     def _leave(self, name):
         pass
 

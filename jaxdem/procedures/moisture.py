@@ -12,8 +12,7 @@ from jaxdem.scene import with_params
 
 
 def wet_interaction(scene, name=None):
-    """(k, interaction): the named interaction (None: the scene's only wet one) and the
-    place k of its pair list in System.pairs."""
+    """The named interaction (None: the scene's only wet one)."""
     names = [i.name for i in scene.interactions]
     if name is None:
         wet = [i.name for i in scene.interactions if i.wet]
@@ -22,8 +21,7 @@ def wet_interaction(scene, name=None):
                                 f"{len(wet)} wet interactions {wet} (of {names})")
         name = wet[0]
     V.check_choice("make_wet interaction", name, names)
-    k = names.index(name)
-    return k, scene.interactions[k]
+    return scene.interactions[names.index(name)]
 
 
 def make_wet(sim, suction, gap, interaction=None):
@@ -38,8 +36,8 @@ def make_wet(sim, suction, gap, interaction=None):
     psi = jnp.broadcast_to(jnp.asarray(suction, dtype), sim.systems.dt.shape)
     first = jax.tree_util.tree_map(lambda a: a[0], sim.systems)
     check_wet(first, sim.scene, float(jnp.min(psi)), gap, interaction)   # every psi >= 0
-    k, inter = wet_interaction(sim.scene, interaction)
-    sim.rebuild(bridges={k: sim.pairs_within(k, gap)})
+    inter = wet_interaction(sim.scene, interaction)
+    sim.rebuild(bridges={inter.name: sim.pairs_within(inter.name, gap)})
     sim.apply(lambda s, p: wet_contacts(sim.scene, s, p, gap, inter.name), psi)
 
 
@@ -51,7 +49,7 @@ def check_wet(system, scene, suction, gap, interaction=None):
     if interaction is None and not scene.wet:
         raise V.ConfigError(f"make_wet: interactions {[i.name for i in scene.interactions]} are "
                             "not declared wet=True in the scene, so no kernel has a suction branch")
-    _, inter = wet_interaction(scene, interaction)
+    inter = wet_interaction(scene, interaction)
     if not inter.wet:
         raise V.ConfigError(f"make_wet: interaction '{inter.name}' is not declared wet=True in the "
                             "scene, so its kernel has no suction branch")
@@ -69,11 +67,10 @@ def check_wet(system, scene, suction, gap, interaction=None):
 def wet_contacts(scene, system, suction, gap, interaction=None):
     """Pure: suction on, moisture state WET for pairs with gap <= `gap`, DRY otherwise (all
     DRY at zero suction: a dry member of a batch holds no bridges)."""
-    k, inter = wet_interaction(scene, interaction)
-    plist = system.pairs[k]
+    inter = wet_interaction(scene, interaction)
+    plist = system.pairs[inter.name]
     g, _, _, valid = pair_geometry(plist, system.bodies)
     wet = valid & (g.gap <= gap) & (jnp.asarray(suction) > 0)
     h = plist.history.replace(moisture=jnp.where(wet, WET, DRY).astype(jnp.int32))
-    pairs = list(system.pairs)
-    pairs[k] = plist.replace(history=h)
-    return with_params(system.replace(pairs=tuple(pairs)), inter.name, suction=suction)
+    pairs = {**system.pairs, inter.name: plist.replace(history=h)}
+    return with_params(system.replace(pairs=pairs), inter.name, suction=suction)

@@ -194,7 +194,7 @@ def write_study_figures(out_dir, names):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from jaxdem.io.atomic import save_figure
+    from jaxdem.io.atomic import finish_figure
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
     for k in names:
         with h5py.File(os.path.join(out_dir, k, "results.h5"), "r") as f:
@@ -212,8 +212,5 @@ def write_study_figures(out_dir, names):
     axes[1].set_title("volumetric strain (cf. memo Fig. 42)")
     for a in axes:
         a.legend(fontsize=8)
-    fig.tight_layout()
-    p = os.path.join(out_dir, "stress_strain.png")
-    save_figure(fig, p, dpi=120)
-    plt.close(fig)
+    p = finish_figure(fig, os.path.join(out_dir, "stress_strain.png"))
     return [p]

@@ -1,10 +1,11 @@
-"""The grid calibration tests (SRT, MAT, ASM) as one pure, differentiable dynamic run each.
+"""DynamicGridTest: the grid calibration tests (SRT, MAT, ASM) as one pure, differentiable
+dynamic run each.
 
-The driver of procedures/grid_tests.py runs the tests on the host (a loop over
+The driver of grid_tests.run runs the tests on the host (a loop over
 `Simulation.run`, an automatic timestep, PFC local damping, results read with numpy).
-`DynamicGridTest` runs the same clamps, gauge lengths and loaded balls (grid_tests.srt_setup,
-mat_setup, asm_setup) on the pure path of `jaxdem.simulate.rollout`: a grid-only scene has
-no unbonded contact, so its (empty) pair lists never need a rebuild and the whole test is a
+`DynamicGridTest` runs the same clamps, gauge lengths and loaded balls (grid_tests.boundary:
+srt_setup, mat_setup, asm_setup) on the pure path of `jaxdem.simulate.rollout`: a grid-only
+scene has no unbonded contact, so its (empty) pair lists never need a rebuild and the whole test is a
 `lax.scan` over a fixed number of steps. Each output is a pure function of the calibration
 parameters, given as a dict by name (grid_tests.PARAM_NAMES; PB: emod, krat, pb_rad_node,
 pb_rad_mid, pb_rmul_join; beams: young, poisson, b_n, b_m, h_n, h_m) and traced through
@@ -53,8 +54,11 @@ from jax.flatten_util import ravel_pytree
 from jaxdem import validation as V
 from jaxdem.dynamics.step import average_ratio, restart
 from jaxdem.dynamics.timestep import stiffness_timestep
-from jaxdem.procedures import grid_tests as GT
-from jaxdem.procedures.grid_statics import OUTPUTS, StaticGridTest
+from jaxdem.procedures.grid_tests.boundary import boundary_arrays
+from jaxdem.procedures.grid_tests.config import TESTS, GridTestConfig, GridTestError
+from jaxdem.procedures.grid_tests.scene import (GRID_BONDS, bond_params, grid_param_values,
+                                                grid_system)
+from jaxdem.procedures.grid_tests.static import OUTPUTS, StaticGridTest
 from jaxdem.scene import TimestepPolicy
 from jaxdem.simulate import prepare, rollout
 
@@ -72,7 +76,7 @@ ASM_ZETA = 0.01
 class DynamicGridTest:
     """One calibration test of one grid as a pure dynamic run (host-side set-up).
 
-    `self(values)` -> dict of the test's outputs (`keys` = grid_statics.OUTPUTS[test], jax
+    `self(values)` -> dict of the test's outputs (`keys` = grid_tests.static.OUTPUTS[test], jax
     scalars) plus diagnostics; pure in `values` (jit, grad, jvp). `values0`: the config's
     parameters.
 
@@ -80,7 +84,7 @@ class DynamicGridTest:
     for 'viscous', alpha for 'local'; default: the grid's damp, ASM_ZETA for a viscous ASM).
     frame (viscous SRT/MAT): 'static' (default) damps the velocity relative to the pull's
     quasi-static velocity field, the linear static displacement of the config's parameters
-    (grid_statics) per unit clamp displacement times the clamp speed, held fixed: the balls
+    (grid_tests.static) per unit clamp displacement times the clamp speed, held fixed: the balls
     that follow the pull feel no viscous drag (a constant applied force c v_frame per body);
     'rest' damps the velocity itself, and the drag of the moving balls adds to the clamp
     force (+16 % on ss20_beam at zeta 0.7 and 0.1 m/s). safety: dt over the stiffness
@@ -95,10 +99,10 @@ class DynamicGridTest:
     def __init__(self, grid, test, tcfg=None, dtype=jnp.float64, damping="viscous", zeta=None,
                  safety=0.7, velocity=None, relax_steps=None, relax_margin=1.5,
                  segments="sqrt", checkpoint_steps=True, hoist=True, frame=None):
-        V.check_choice("test", test, GT.TESTS)
+        V.check_choice("test", test, TESTS)
         V.check_choice("damping", damping, DAMPING)
         V.check_range("safety", safety, 0.0, 1.0, lo_open=True)
-        tcfg = GT.GridTestConfig() if tcfg is None else tcfg
+        tcfg = GridTestConfig() if tcfg is None else tcfg
         velocity = tcfg.velocity if velocity is None else float(velocity)
         V.check_positive("velocity", velocity)
         self.grid, self.test, self.tcfg, self.dtype = grid, test, tcfg, dtype
@@ -109,27 +113,21 @@ class DynamicGridTest:
             zeta = ASM_ZETA if test == "asm" and damping == "viscous" else grid.config.damp
         self.zeta = float(zeta)
         n = grid.n_balls
-        fixed = np.zeros((n, 6), bool)
-        presc = np.zeros((n, 6))
-        applied = None
-        bc = GT.test_boundary(grid, test, tcfg)
+        bc, fixed, presc, applied = boundary_arrays(grid, test, tcfg, lambda gauge: velocity)
         self.info = bc["info"]
         if test in ("srt", "mat"):
             moving, gauge = bc["moving"], bc["gauge"]
-            fixed, presc = GT._moving(moving, velocity)
             self.moving, self.gauge = np.flatnonzero(moving), gauge
         else:
             self.asm = bc["asm"]
-            applied = self.asm["applied"]
-        fixed[bc["held"]] = True
-        scene, system = GT.grid_system(grid, fixed, presc, applied,
-                                       length_mode=tcfg.beam_length, dtype=dtype)
+        scene, system = grid_system(grid, fixed, presc, applied,
+                                    length_mode=tcfg.beam_length, dtype=dtype)
         self.scene = dataclasses.replace(scene, timestep=TimestepPolicy("fixed"),
                                          local_damping=damping == "local" and self.zeta > 0,
                                          viscous_damping=damping == "viscous" and self.zeta > 0)
         system = system.replace(bodies=system.bodies.replace(
             damping=jnp.full((n,), self.zeta, dtype)))
-        self.values0 = GT.grid_param_values(grid, dtype)
+        self.values0 = grid_param_values(grid, dtype)
         frame = ("static" if damping == "viscous" and test != "asm" else "rest") if frame is None \
             else frame
         V.check_choice("frame", frame, ("static", "rest"))
@@ -172,8 +170,8 @@ class DynamicGridTest:
     def system_for(self, values):
         """The started System at t = 0 for these parameters (forces and stiffness sums at
         the undeformed grid: restart, traced)."""
-        _, p = GT.bond_params(self.grid, self.tcfg.beam_length, self.dtype, values)
-        s = restart(self.scene, self.system0.replace(bond_params={GT.GRID_BONDS: p}),
+        _, p = bond_params(self.grid, self.tcfg.beam_length, self.dtype, values)
+        s = restart(self.scene, self.system0.replace(bond_params={GRID_BONDS: p}),
                     jnp.asarray(True))
         if self.v_frame is None:
             return s
@@ -262,8 +260,8 @@ class DynamicGridTest:
         done = 0
         while float(ratio(s)) >= self.tcfg.equilibrium:
             if done >= max_steps:
-                raise GT.GridTestError(f"ASM relaxation: average ratio {float(ratio(s)):.3g} "
-                                       f"above {self.tcfg.equilibrium} after {done} steps")
+                raise GridTestError(f"ASM relaxation: average ratio {float(ratio(s)):.3g} "
+                                    f"above {self.tcfg.equilibrium} after {done} steps")
             s = adv(s)
             done += chunk
         self.info["relax_measured_steps"] = done

@@ -62,6 +62,10 @@ whose +-h runs take different branches sees the jump. `make_cycle(..., events=Tr
 counts, per pair slot and per grain-wall couple, the loading steps each was touching /
 slipping, and `compare_events` compares two runs for contacts that changed state between
 them.
+
+This module is longer than 400 lines because this docstring (the measured case for each
+damping) takes some 70 of them and the code, under 400, is one concern: the event counting
+and the specimen preparation exist only for the one cycle and share its static numbers.
 """
 from __future__ import annotations
 
@@ -78,8 +82,8 @@ from jaxdem.contacts.hill import hertz_coefficients
 from jaxdem.bodies.vessel import BOX, servo_state, vessel_kind
 from jaxdem.dynamics.controllers import control_strain
 from jaxdem.dynamics.step import make_step, restart
-from jaxdem.procedures.triaxial import (_load, _seat, axial_direction, record_stage,
-                                        seat_criterion, wall_response)
+from jaxdem.procedures.triaxial.actions import (_load, _seat, axial_direction, record_stage,
+                                                seat_criterion, wall_response)
 from jaxdem.scene import TimestepPolicy, with_params
 from jaxdem.simulate import Simulation, guard_ok
 
@@ -151,10 +155,10 @@ def differentiable_specimen(scene, system, skin, cfg: GradCycleConfig, capacity_
     from here on. 'frame' and 'viscous' both switch on the scene's viscous damping; the
     frame term is added by the cycle (`make_cycle`)."""
     viscous = cfg.damping in ("frame", "viscous")
-    k, grains = grain_contact(scene)
-    inter = list(scene.interactions)
-    inter[k] = dataclasses.replace(grains, dashpot=not viscous)
-    sc = dataclasses.replace(scene, interactions=tuple(inter), local_damping=False,
+    grains = grain_contact(scene)
+    inter = tuple(dataclasses.replace(i, dashpot=not viscous) if i.name == grains.name else i
+                  for i in scene.interactions)
+    sc = dataclasses.replace(scene, interactions=inter, local_damping=False,
                              viscous_damping=viscous, skin=float(skin),
                              timestep=TimestepPolicy("fixed"))
     dt = cfg.dt if cfg.dt is not None else float(system.dt) * cfg.dt_factor
@@ -205,11 +209,11 @@ def frame_damping_force(bodies, stiffness, v_frame):
 
 
 def grain_contact(scene):
-    """(k, interaction): the grain-grain interaction (groups GRAIN, GRAIN), whose properties
-    are differentiated, and the place k of its pair list in System.pairs."""
-    for k, inter in enumerate(scene.interactions):
+    """The grain-grain interaction (groups GRAIN, GRAIN), whose properties are
+    differentiated."""
+    for inter in scene.interactions:
         if tuple(inter.groups) == (GRAIN, GRAIN):
-            return k, inter
+            return inter
     raise V.ConfigError("triaxial_grad: the scene has no grain-grain interaction")
 
 
@@ -221,7 +225,7 @@ def set_values(scene, system, values):
         e = jnp.asarray(values["emod"], b.young.dtype)
         b = b.replace(young=jnp.where(b.group == GRAIN, e, b.young))
     if "fric" in values:
-        system = with_params(system, grain_contact(scene)[1].name, fric=values["fric"])
+        system = with_params(system, grain_contact(scene).name, fric=values["fric"])
     return system.replace(bodies=b)
 
 
@@ -250,8 +254,8 @@ def pair_state(scene, system):
     """Per pair slot of the grain-grain interaction: (touching, slipping) at the current
     state. Slipping: touching with the stored shear force at the Coulomb limit mu F^h
     (within 1e-9 relative; the law scales a slipping trial force exactly onto the limit)."""
-    k, grains = grain_contact(scene)
-    b, plist = system.bodies, system.pairs[k]
+    grains = grain_contact(scene)
+    b, plist = system.bodies, system.pairs[grains.name]
     n = b.n
     i, j = plist.idx[0], plist.idx[1]
     valid = (i < n) & (j < n)
@@ -367,7 +371,7 @@ def make_cycle(scene, system, cfg: GradCycleConfig, events=False):
                   cfg.v_lim_factor)
         acc = {}
         if events:
-            p = s.pairs[0].idx.shape[-1]
+            p = s.pairs[grain_contact(scene).name].idx.shape[-1]
             z = jnp.zeros((p,), jnp.int32)
             acc = dict(touch_steps=z, slip_steps=z, touch_stamp=z, slip_stamp=z,
                        wall_steps=jnp.zeros((s.bodies.n, s.walls.n_planes), jnp.int32))

@@ -1,14 +1,14 @@
-"""The grid calibration tests (SRT, MAT, ASM) as static problems (jaxdem/statics.py), linear
-or geometrically non-linear.
+"""StaticGridTest, static_grid_test: the grid calibration tests (SRT, MAT, ASM) as static
+problems (jaxdem/statics.py), linear or geometrically non-linear.
 
-The dynamic tests (procedures/grid_tests.py) are quasi-static: each value they read is a
+The dynamic tests (grid_tests.run) are quasi-static: each value they read is a
 function of a static equilibrium. Here the same clamps, gauge lengths and loaded balls
-(grid_tests.srt_setup, mat_setup, asm_setup) define a linear static problem about the
+(grid_tests.boundary: srt_setup, mat_setup, asm_setup) define a linear static problem about the
 undeformed grid, and each output is a pure function of the calibration parameters, given
-as a dict by name (grid_tests.PARAM_NAMES; PB: emod, krat, pb_rad_node, pb_rad_mid,
+as a dict by name (grid_tests.scene.PARAM_NAMES; PB: emod, krat, pb_rad_node, pb_rad_mid,
 pb_rmul_join; beams: young, poisson, b_n, b_m, h_n, h_m), so jax.grad gives its implicit
 derivative. The per-bond radii (sections) are traced functions of the generator's
-multipliers (grid_tests.bond_params with values=...): the gradient is with respect to the
+multipliers (grid_tests.scene.bond_params with values=...): the gradient is with respect to the
 named parameters, chained through Eq. (6) by jax.
 
 * SRT: the moving junction displaced by 1 % of the gauge along +x: force_at_1pct_N is the
@@ -36,7 +36,10 @@ import numpy as np
 from jaxdem import statics as S
 from jaxdem import validation as V
 from jaxdem.grid import generate_grid_set
-from jaxdem.procedures import grid_tests as GT
+from jaxdem.procedures.grid_tests.boundary import boundary_arrays
+from jaxdem.procedures.grid_tests.config import TESTS, GridTestConfig, load_test_setup
+from jaxdem.procedures.grid_tests.scene import (GRID_BONDS, bond_params, grid_param_values,
+                                                grid_system)
 
 OUTPUTS = {"srt": ("force_at_1pct_N", "stiffness_N_per_m"),
            "mat": ("force_at_1pct_N", "stiffness_N_per_m", "effective_modulus_Pa"),
@@ -54,8 +57,8 @@ class StaticGridTest:
 
     def __init__(self, grid, test, tcfg=None, tol=None, maxiter=None, dtype=jnp.float64,
                  nonlinear=False, load_steps=1, substeps=S.DEFAULT_SUBSTEPS):
-        V.check_choice("test", test, GT.TESTS)
-        tcfg = GT.GridTestConfig() if tcfg is None else tcfg
+        V.check_choice("test", test, TESTS)
+        tcfg = GridTestConfig() if tcfg is None else tcfg
         if tol is None:
             tol = S.DEFAULT_NL_TOL if nonlinear else S.DEFAULT_TOL
         if int(load_steps) < 1 or int(substeps) < 1:
@@ -66,34 +69,28 @@ class StaticGridTest:
         self.load_steps, self.substeps = int(load_steps), int(substeps)
         self.dtype = dtype
         n = grid.n_balls
-        fixed = np.zeros((n, 6), bool)
-        prescribed = np.zeros((n, 6))
-        applied = None
-        bc = GT.test_boundary(grid, test, tcfg)
+        extension = lambda gauge: 0.01 * gauge          # the extension at 1 %
+        bc, fixed, prescribed, applied = boundary_arrays(grid, test, tcfg, extension)
         self.info = bc["info"]
-        fixed[bc["held"]] = True
         if test in ("srt", "mat"):
             moving, gauge = bc["moving"], bc["gauge"]
-            fixed[moving] = True
-            self.delta = 0.01 * gauge                    # the extension at 1 %
-            prescribed[moving, 0] = self.delta
+            self.delta = extension(gauge)
             self.moving = np.flatnonzero(moving)
             self.gauge = gauge
         else:
             self.asm = bc["asm"]
-            applied = self.asm["applied"]
         # velocity 0: the static problem takes the prescribed displacement separately
-        self.scene, self.system = GT.grid_system(grid, fixed, np.zeros((n, 6)), applied,
-                                                 length_mode=tcfg.beam_length, dtype=dtype)
+        self.scene, self.system = grid_system(grid, fixed, np.zeros((n, 6)), applied,
+                                              length_mode=tcfg.beam_length, dtype=dtype)
         S.check_scene(self.scene, self.system)
         self.free = S.free_dofs(self.system)
         self.prescribed = jnp.asarray(prescribed, dtype)
-        self.law = {b.name: b.law for b in self.scene.bonds}[GT.GRID_BONDS]
-        self.values0 = GT.grid_param_values(grid, dtype)
+        self.law = {b.name: b.law for b in self.scene.bonds}[GRID_BONDS]
+        self.values0 = grid_param_values(grid, dtype)
 
     def system_for(self, values):
-        _, p = GT.bond_params(self.grid, self.tcfg.beam_length, self.dtype, values)
-        return self.system.replace(bond_params={GT.GRID_BONDS: p})
+        _, p = bond_params(self.grid, self.tcfg.beam_length, self.dtype, values)
+        return self.system.replace(bond_params={GRID_BONDS: p})
 
     def solve(self, values):
         if self.nonlinear:
@@ -145,7 +142,7 @@ def static_grid_test(path, test, nonlinear=False, load_steps=1, substeps=S.DEFAU
     load_steps, substeps: as StaticGridTest; overrides: GridTestConfig fields (asm_force=...).
     Raises statics.StaticConvergenceError when the solve misses its tolerance."""
     import dataclasses
-    grid_cfg, tcfg = GT.load_test_setup(path, test)
+    grid_cfg, tcfg = load_test_setup(path, test)
     if overrides:
         tcfg = dataclasses.replace(tcfg, **overrides)
     if not jax.config.jax_enable_x64:

@@ -1,31 +1,13 @@
-"""The one config loader of every command: TOML files into the frozen config dataclasses.
+"""The strict build of config dataclasses (and plain mappings) from TOML tables.
 
-    read_toml(path) -> dict            the file's tables; ConfigError naming the path for a
-                                       missing file, a folder, text that is not UTF-8 or a
-                                       TOML syntax error (tomllib's line and column kept)
-    read_toml_text(path) -> (dict, str)  the same and the file's text
     from_table(cls, table, path, problems=None, ...) -> cls
-                                       strict build of a (nested) config dataclass from a
-                                       TOML table at the dotted `path`
+    from_schema(table, path, schema, problems, required=()) -> dict | None
     section(raw, name, problems) -> (table, prefix)
-                                       the [name] table of a document (other top-level
-                                       tables are reported) or a bare table
-    Problems                           collects every problem of a file, raises one ConfigError
-    load_file(path, build)             build(read_toml(path)) with the path on its errors
+    load_file(path, build)
 
-Strict means: unknown tables and keys are reported with their dotted path (`triaxial.tset`,
-`material.packing.presure`), a close match and the valid names; every value is checked
-against its field's type (text for a number, a list for a scalar, a boolean or NaN for an
-integer, a float with a fraction for an integer, NaN/inf anywhere: TOML's nan and inf are
-never a valid setting) before the dataclass's own range checks run; and every problem of a
-file is reported in one ConfigError, one per line, not only the first.
-
-How the dataclass's own checks (`__post_init__`, which stop at the first bad value) are made
-to report every bad field: the dataclass is built with every given value; when that raises
-a ConfigError whose message starts with the name of a given field (the check_* functions
-name their field first), the problem is kept, that field falls back to its default and the
-build is tried again, until it succeeds or fails on something no single field explains (a
-cross-field check; then that message is kept too).
+Each value is checked against its field's annotation before the dataclass's own checks
+run; how those checks are made to report every bad field is told in jaxdem.config's
+docstring.
 """
 from __future__ import annotations
 
@@ -33,94 +15,23 @@ import dataclasses
 import difflib
 import math
 import numbers
-import os
 import re
-import tomllib
 import types as _types
 import typing
 from collections.abc import Mapping
-from contextlib import contextmanager
 from functools import lru_cache
-from typing import Any, Callable, Tuple
+from typing import Any, Callable
 
 import numpy as np
 
+from jaxdem.config.problems import Problems, describe, join, missing_table, unknown
+from jaxdem.config.toml_io import read_toml
 from jaxdem.validation import ConfigError
-
-__all__ = ["ConfigError", "Problems", "read_toml", "read_toml_text", "from_table", "section",
-           "from_schema", "load_file", "suggest", "join", "describe", "unknown", "missing_table"]
 
 _MISSING = object()
 
 
-# -- collecting problems ------------------------------------------------------------------
-
-def _render(items, source):
-    """(file, message) pairs as lines; a file other than `source` prefixes its messages."""
-    return [f"{src}: {msg}" if src and src != source else msg for src, msg in items]
-
-
-def _error(items, source=None) -> ConfigError:
-    """One ConfigError for the (file, message) pairs `items` of the config file `source`."""
-    items = list(items)
-    lines = _render(items, source)
-    if len(lines) == 1:
-        msg = f"{source}: {lines[0]}" if source else lines[0]
-    else:
-        head = f"{len(lines)} configuration problems"
-        msg = (f"{source}: {head}" if source else head) + ":\n" + "\n".join(f"  {p}" for p in lines)
-    exc = ConfigError(msg)
-    exc.problems = lines          # the messages, one per problem (without the file's own path)
-    exc.source = source           # the file, or None
-    exc.items = items             # (file, message) pairs
-    return exc
-
-
-class Problems:
-    """Every problem found in one config (file `source`), raised at the end as one ConfigError
-    whose message lists them one per line (`.problems`: the list, `.source`: the path)."""
-
-    def __init__(self, source=None):
-        self.source = None if source is None else os.fspath(source)
-        self.items = []           # (file, message); file None: this config
-
-    def add(self, msg, source=None):
-        item = (None if source == self.source else source, str(msg))
-        if item not in self.items:
-            self.items.append(item)
-
-    def absorb(self, exc: ConfigError):
-        """Take over the problems of a ConfigError (those of another file keep its path)."""
-        src = getattr(exc, "source", None)
-        items = getattr(exc, "items", None) or [(None, str(exc))]
-        for s, msg in items:
-            self.add(msg, s or src)
-
-    @contextmanager
-    def collect(self):
-        """Run a block; a ConfigError it raises is kept instead of propagating."""
-        try:
-            yield
-        except ConfigError as exc:
-            self.absorb(exc)
-
-    @property
-    def messages(self):
-        return _render(self.items, self.source)
-
-    def __len__(self):
-        return len(self.items)
-
-    def __bool__(self):
-        return bool(self.items)
-
-    def error(self) -> ConfigError:
-        return _error(self.items, self.source)
-
-    def raise_if_any(self):
-        if self.items:
-            raise self.error()
-
+# -- documents ---------------------------------------------------------------------------
 
 def load_file(path, build: Callable[[dict], Any]):
     """build(read_toml(path)), its ConfigErrors naming the file (e.g. CompressConfig.from_dict)."""
@@ -129,72 +40,6 @@ def load_file(path, build: Callable[[dict], Any]):
     with p.collect():
         return build(raw)
     p.raise_if_any()
-
-
-# -- reading ------------------------------------------------------------------------------
-
-def read_toml_text(path) -> Tuple[dict, str]:
-    """(tables, text) of a TOML file; every failure to read or parse it is a ConfigError that
-    names the path (a syntax error keeps tomllib's '(at line L, column C)')."""
-    p = os.fspath(path)
-
-    def fail(why):
-        raise _error([(None, why)], p) from None
-
-    try:
-        with open(p, "rb") as fh:
-            data = fh.read()
-    except FileNotFoundError:
-        fail("file not found")
-    except IsADirectoryError:
-        fail("is a directory, not a TOML file")
-    except PermissionError:
-        fail("permission denied")
-    except OSError as exc:
-        fail(f"cannot be read ({exc.strerror or exc})")
-    try:
-        text = data.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        line = data[:exc.start].count(b"\n") + 1
-        fail(f"not UTF-8 text (byte {data[exc.start]:#04x} at line {line}); save it as UTF-8")
-    try:
-        raw = tomllib.loads(text.removeprefix("\ufeff"))
-    except tomllib.TOMLDecodeError as exc:
-        fail(f"TOML syntax error: {exc}")
-    return raw, text
-
-
-def read_toml(path) -> dict:
-    """The tables of a TOML file (see read_toml_text)."""
-    return read_toml_text(path)[0]
-
-
-# -- names --------------------------------------------------------------------------------
-
-def join(path, key):
-    """The dotted path of `key` in the table at `path` ('' for the top level)."""
-    return f"{path}.{key}" if path else str(key)
-
-
-def suggest(name, valid):
-    """' (did you mean 'x'?)' for the closest valid name, or ''."""
-    m = difflib.get_close_matches(str(name), [str(v) for v in valid], n=1, cutoff=0.6)
-    return f" (did you mean '{m[0]}'?)" if m else ""
-
-
-def unknown(dotted, value, key, valid, table):
-    """The message for an unknown key `key` (path `dotted`) of [table] whose keys are `valid`."""
-    kind = f"unknown table [{dotted}]" if isinstance(value, Mapping) else f"unknown field {dotted}"
-    where = f"[{table}]" if table else "the top level"
-    return f"{kind}{suggest(key, valid)}; valid in {where}: {', '.join(sorted(map(str, valid)))}"
-
-
-def missing_table(name, raw):
-    """The message for a document without its [name] table (a misspelled header, mostly)."""
-    close = difflib.get_close_matches(name, [str(k) for k in raw], n=1, cutoff=0.6)
-    found = ", ".join(f"[{k}]" if isinstance(v, Mapping) else str(k) for k, v in raw.items())
-    hint = f"; is [{close[0]}] a misspelling of [{name}]?" if close else ""
-    return f"no [{name}] table{hint} (found: {found})"
 
 
 def section(raw, name, problems: Problems, valid=()):
@@ -229,20 +74,6 @@ def section(raw, name, problems: Problems, valid=()):
 
 
 # -- types --------------------------------------------------------------------------------
-
-def describe(v):
-    """A value as a message shows it, with its TOML kind where that is the point."""
-    if isinstance(v, (bool, np.bool_)):
-        return f"{'true' if v else 'false'} (a boolean)"
-    if isinstance(v, str):
-        return f"{v!r} (text)"
-    if isinstance(v, Mapping):
-        return "a table"
-    if isinstance(v, (list, tuple, np.ndarray)):
-        r = repr(list(v) if isinstance(v, tuple) else v)
-        return (r if len(r) <= 60 else r[:57] + "...") + " (a list)"
-    return repr(v)
-
 
 def _is_bool(v):
     return isinstance(v, (bool, np.bool_))
@@ -500,66 +331,3 @@ def _no_default(f):
 
 def _default(f):
     return f.default if f.default is not dataclasses.MISSING else f.default_factory()
-
-
-# -- writing ------------------------------------------------------------------------------
-
-_BARE = re.compile(r"^[A-Za-z0-9_-]+$")
-
-
-def _toml_key(k):
-    return k if _BARE.match(k) else toml_string(k)
-
-
-def toml_string(s):
-    """A TOML basic string (quotes, backslashes and control characters escaped)."""
-    out = []
-    for ch in s:
-        if ch == '"':
-            out.append('\\"')
-        elif ch == "\\":
-            out.append("\\\\")
-        elif ch in "\b\t\n\f\r":
-            out.append({"\b": "\\b", "\t": "\\t", "\n": "\\n", "\f": "\\f", "\r": "\\r"}[ch])
-        elif ord(ch) < 0x20 or ord(ch) == 0x7F:
-            out.append(f"\\u{ord(ch):04X}")
-        else:
-            out.append(ch)
-    return '"' + "".join(out) + '"'
-
-
-def toml_value(v):
-    """One TOML value: bool, int, float (nan and inf too), str, list, or an inline table."""
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, float):
-        return repr(v) if math.isfinite(v) else ("nan" if v != v else ("inf" if v > 0 else "-inf"))
-    if isinstance(v, str):
-        return toml_string(v)
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(toml_value(x) for x in v) + "]"
-    if isinstance(v, Mapping):
-        return "{" + ", ".join(f"{_toml_key(k)} = {toml_value(x)}" for k, x in v.items()) + "}"
-    raise TypeError(f"cannot write {type(v).__name__} as a TOML value")
-
-
-def dumps_toml(doc, header=""):
-    """A TOML document from nested dicts (tables recursively; dicts inside lists inline);
-    read_toml of the text gives `doc` back."""
-    lines = [header.rstrip("\n")] if header else []
-
-    def table(d, prefix):
-        scal = [(k, v) for k, v in d.items() if not isinstance(v, Mapping)]
-        subs = [(k, v) for k, v in d.items() if isinstance(v, Mapping)]
-        if prefix and (scal or not subs):
-            lines.append("")
-            lines.append(f"[{prefix}]")
-        for k, v in scal:
-            lines.append(f"{_toml_key(k)} = {toml_value(v)}")
-        for k, v in subs:
-            table(v, f"{prefix}.{_toml_key(k)}" if prefix else _toml_key(k))
-
-    table(doc, "")
-    return "\n".join(lines) + "\n"
