@@ -1,5 +1,5 @@
 """Command line: `jaxdem COMMAND ...`, one subcommand per entry of the COMMANDS table below
-(compress, grid-test, genesis, triaxial, study, calibrate, export-vtk); `jaxdem COMMAND
+(compress, grid-test, genesis, triaxial, study, ensemble, calibrate, export-vtk); `jaxdem COMMAND
 --help` lists each one's arguments.
 
 Long commands show one progress display on stderr (a bar on a terminal, a plain line every
@@ -145,6 +145,22 @@ def cmd_study(args):
     return DONE
 
 
+def cmd_ensemble(args):
+    from jaxdem.procedures.ensemble import (load_ensemble_config, parse_max_batch, run_ensemble,
+                                            summary_table)
+    cfg = load_ensemble_config(args.config)
+    max_batch = parse_max_batch(args.max_batch)
+    _writable(args.out)
+    summary = run_ensemble(cfg, args.out, max_batch=max_batch, progress=not args.quiet,
+                           fresh=args.fresh, force=args.force)
+    print()
+    print(f"{summary['name']} ensemble (compression positive)")
+    print(summary_table(summary))
+    print(f"\nwrote {', '.join(os.path.join(args.out, n) for n in ('results.h5', 'members.json', 'members.csv', 'summary.json'))}, "
+          f"{', '.join(summary['figures'])} (each batch's own files in {args.out}/batches/<k>/)")
+    return DONE
+
+
 def cmd_export_vtk(args):
     from jaxdem.io.export import export, saved_precision
     from jaxdem.validation import ConfigError
@@ -247,6 +263,15 @@ COMMANDS = (
             (opt("config", help="study TOML, e.g. configs/studies/ag.toml"), out("runs/study"),
              opt("--fresh", action="store_true", help="start over (default: resume)"),
              FORCE, QUIET)),
+    Command("ensemble", "many triaxial specimens as batched genesis + test programs, a "
+            "members table and the gain factor at equal porosity", cmd_ensemble,
+            (opt("config", help="ensemble TOML, e.g. configs/ensembles/fig47_small.toml"),
+             out("runs/ensemble"),
+             opt("--max-batch", default=None, metavar="N|auto",
+                 help="at most N members a batch; auto: the largest that fits the device "
+                      "(default: one batch per static structure, checked to fit)"),
+             opt("--fresh", action="store_true", help="start over (default: resume)"),
+             FORCE, QUIET)),
     Command("calibrate", "fit grid parameters to test targets (linear static, non-linear "
             "static or dynamic path)", "jaxdem.calibrate.cli:cmd_calibrate",
             (opt("config", help="calibration TOML, e.g. configs/calibrate/ss20_pb.toml"),
@@ -284,7 +309,9 @@ def main(argv=None):
     from jaxdem.procedures.driver import Interrupted
     from jaxdem.simulate import ConvergenceError, InstabilityError
     from jaxdem.validation import ConfigError
-    again = "the same command again" if args.cmd == "study" else "the same command with --resume"
+    # the commands with --resume continue with it; the others (study, ensemble) resume by default
+    again = ("the same command with --resume" if RESUME in args.command.options
+             else "the same command again")
     try:
         return args.command.function()(args)
     except ConfigError as exc:

@@ -6,6 +6,11 @@ any member needs a new pair list or became unstable, rebuilds (reallocating on o
 and raises `InstabilityError` with the step and the body. Between chunks it calls the
 run's callbacks (jaxdem.callbacks: progress display, writers), never inside the compiled
 step. `rollout` is the pure, differentiable path: a `lax.scan` over a fixed pair list.
+
+The module is longer than 400 lines because the driver's state machine (pair lists per
+interaction, near-wall lists, chunk cuts, rebuilds and reallocation, restarts and guards) is
+one piece: split, its parts would pass the same half-dozen fields back and forth; `rollout`
+stays beside it since both start from the same compiled step and guard.
 """
 from __future__ import annotations
 

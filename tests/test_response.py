@@ -213,7 +213,7 @@ H = E[1] - E[0]
 def test_dilation_onset_quadratic():
     r = dilation_onset(E, A * E - B * E**2)
     assert r.reached
-    assert abs(r.strain - A / (2 * B)) < H  # the brief's bound: one sample spacing
+    assert abs(r.strain - A / (2 * B)) < H  # the bound: one sample spacing
     # Stronger: a centred uniform average of a quadratic is the same quadratic shifted by
     # -B * var(window) (interior), and the 3-point parabola is exact, so only rounding remains.
     assert r.strain == pytest.approx(A / (2 * B), rel=1e-9)

@@ -145,7 +145,7 @@ def tree_names(tree):
 
 
 def regenerate_hint(kind):
-    """How to make a file of `kind` again (for files jaxdem can no longer read)."""
+    """How to make a file of `kind` again (for a file in a layout this jaxdem cannot read)."""
     return {
         "material": "regenerate it with `jaxdem genesis MATERIAL.toml --out DIR` (its config "
                     "text is the file's `config_toml` attribute)",

@@ -1,0 +1,150 @@
+"""The ensemble's plan: which members run together as one batched program.
+
+Members whose inputs differ only in traced values (seed, fric_ca, pressure for genesis;
+confinement, suction, strain_rate, cycle_strain for the test) run as one batch. Members
+that need another static structure form separate batches, run one after another: another
+material (grid / no grid: other bodies, bonds and interactions), or another grain count
+(with packing.exclusion = "drop" the seed can change how many grains the cloud holds).
+`--max-batch N` splits a batch into chunks of at most N members; `auto` takes the largest
+that fits the device memory (`jaxdem.parallel.largest_batch`), and without the option every
+batch is checked with `jaxdem.parallel.check_batch_fits` before anything runs. jaxdem.parallel
+is imported only when it is needed (the plan itself needs no device).
+"""
+from __future__ import annotations
+
+import dataclasses
+import os
+
+from jaxdem import validation as V
+from jaxdem.procedures.ensemble.config import EnsembleConfig
+
+# pair slots per body of the estimate given to jaxdem.parallel: ~6 contacts per grain (3 pairs)
+# in the compacted lists' headroom (genesis PAIR_CAPACITY = 2) -> 6 slots per body
+PAIR_SLOTS_PER_BODY = 6
+
+
+@dataclasses.dataclass(frozen=True)
+class Batch:
+    """One batch: its index, the member indices (into the config's members), its material
+    (path), whether it has the grid, and why it is a batch of its own."""
+    index: int
+    members: tuple
+    material: str
+    grid: bool
+    n_grains: int
+    reason: str
+
+    def to_dict(self):
+        return dataclasses.asdict(self)
+
+
+@dataclasses.dataclass(frozen=True)
+class Sizes:
+    """What one member of a material costs on the device (for jaxdem.parallel)."""
+    n_bodies: int
+    pair_slots: int
+    n_bonds: int
+    n_walls: int
+    dtype: str
+
+
+def grain_counts(path, seeds):
+    """{seed: grains in its cloud} of a material config (host numpy: no compilation)."""
+    from jaxdem.procedures.genesis import load_material_config, make_grid
+    from jaxdem.procedures.genesis.specimen import _cloud
+    cfg = load_material_config(path)
+    grid = make_grid(cfg)
+    return {s: int(len(_cloud(cfg, grid, s)[1])) for s in sorted(set(seeds))}
+
+
+def material_sizes(path, n_grains) -> Sizes:
+    from jaxdem.procedures.genesis import load_material_config, make_grid
+    cfg = load_material_config(path)
+    grid = make_grid(cfg)
+    n = n_grains + (0 if grid is None else grid.n_balls)
+    return Sizes(n, PAIR_SLOTS_PER_BODY * n, 0 if grid is None else grid.n_bonds,
+                 6 if cfg.vessel.kind == "polyaxial" else 3, cfg.precision)
+
+
+def _parallel():
+    try:
+        from jaxdem import parallel
+    except ImportError:
+        return None
+    return parallel
+
+
+def make_plan(cfg: EnsembleConfig, max_batch=None, check_memory=True):
+    """(batches, notes): the batches in run order and lines on the memory check.
+    max_batch: None (one batch per static structure, each checked to fit when
+    check_memory), an int >= 1, or 'auto' (the largest batch that fits)."""
+    groups, order = {}, []
+    counts = {}
+    for path in dict.fromkeys(cfg.material_for(m) for m in cfg.members):
+        counts[path] = grain_counts(path, [m.seed for m in cfg.members
+                                           if cfg.material_for(m) == path])
+    for i, m in enumerate(cfg.members):
+        path = cfg.material_for(m)
+        key = (path, counts[path][m.seed])
+        if key not in groups:
+            groups[key] = []
+            order.append(key)
+        groups[key].append(i)
+    notes = []
+    sizes = {k: material_sizes(*k) for k in order}
+    par = _parallel() if (max_batch == "auto" or (max_batch is None and check_memory)) else None
+    if max_batch == "auto" and par is None:
+        raise V.ConfigError("--max-batch auto: jaxdem.parallel is not available in this "
+                            "jaxdem; give --max-batch N")
+    if max_batch is None and check_memory and par is None:
+        notes.append("memory check skipped: jaxdem.parallel is not available")
+    batches = []
+    mats = {k[0] for k in order}
+    for key in order:
+        path, n_grains = key
+        idx = groups[key]
+        grid = cfg.members[idx[0]].grid
+        what = f"{os.path.basename(path)} ({'grid' if grid else 'no grid'}, {n_grains} grains)"
+        if len(order) == 1:
+            why = "every input traced: one batch"
+        elif len(mats) > 1 and sum(1 for k in order if k[0] == path) == 1:
+            why = f"material {what}: another static structure (bodies, bonds, interactions)"
+        else:
+            why = f"material {what}: another grain count (a static shape)"
+        s = sizes[key]
+        limit = None
+        if max_batch == "auto":
+            limit = max(1, int(par.largest_batch(s.n_bodies, s.pair_slots, s.n_bonds, s.dtype,
+                                                 n_walls=s.n_walls)))
+            notes.append(f"{what}: largest batch that fits the device: {limit}")
+        elif isinstance(max_batch, int):
+            limit = max_batch
+        elif par is not None:
+            par.check_batch_fits(s.n_bodies, s.pair_slots, s.n_bonds, s.dtype, len(idx),
+                                 n_walls=s.n_walls, where=f"ensemble batch of {what}")
+            notes.append(f"{what}: a batch of {len(idx)} fits the device memory")
+        chunks = ([idx] if limit is None or len(idx) <= limit
+                  else [idx[j:j + limit] for j in range(0, len(idx), limit)])
+        for j, c in enumerate(chunks):
+            r = why if len(chunks) == 1 else (
+                f"{why}; --max-batch {max_batch if max_batch != 'auto' else limit}: chunk "
+                f"{j + 1} of {len(chunks)}")
+            batches.append(Batch(len(batches), tuple(c), path, grid, n_grains, r))
+    return batches, notes
+
+
+def format_plan(cfg: EnsembleConfig, batches, notes=()):
+    """The plan as the command prints it before running."""
+    lines = [f"ensemble {cfg.name}: {len(cfg.members)} members in {len(batches)} "
+             f"batch{'es' if len(batches) != 1 else ''}, run one after another"]
+    for b in batches:
+        lines.append(f"  batch {b.index}: {len(b.members)} member{'s' if len(b.members) != 1 else ''} "
+                     f"{list(b.members)}  ({b.reason})")
+        for i in b.members:
+            m = cfg.members[i]
+            lines.append("    member {}: ".format(i) + ", ".join(
+                f"{k}={getattr(m, k)}" for k in ("seed", "fric_ca", "pressure", "confinement",
+                                                  "suction", "strain_rate", "cycle_strain",
+                                                  "grid")))
+    lines += [f"  {n}" for n in notes]
+    return "\n".join(lines)
