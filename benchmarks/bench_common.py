@@ -120,3 +120,31 @@ def run_meta(t_start, load_before):
                 engine_changed_during_run=_engine_state() != _ENGINE_AT_START,
                 total_s=time.perf_counter() - t_start,
                 load_before=load_before, load_after="%.1f" % os.getloadavg()[0])
+
+
+def time_run(sim, steps, warm=20, repeats=1, events=None):
+    """Time `sim.run(steps)` (a jaxdem Simulation) with compilation kept out: a warm-up of
+    `warm` steps and one rebuild compiles the chunk loop and the neighbour rebuild, then
+    each of `repeats` timed runs starts from the state the Simulation had before the
+    warm-up (its systems, neighbour buffers and rebuild count reset). events: a dict that
+    a jax.monitoring listener fills with XLA compile seconds under "compile"
+    (gpu_check._compile_events), or None. Returns the wall times, the best one, the
+    warm-up's wall and compile seconds, compile seconds inside the timed runs and the
+    rebuilds of the last run; `sim` is left at the end of the last timed run."""
+    import jax
+    events = {} if events is None else events
+    sys0, nbrs0 = sim.systems, dict(sim.nbrs)
+    t, c0 = time.time(), events.get("compile", 0.0)
+    sim.run(warm)
+    sim.rebuild()
+    jax.block_until_ready(sim.systems)
+    first, c1 = time.time() - t, events.get("compile", 0.0)
+    walls = []
+    for _ in range(repeats):     # from the same state each time; best repeat
+        sim.systems, sim.nbrs, sim.rebuilds = sys0, dict(nbrs0), 0
+        t = time.time()
+        sim.run(steps)
+        jax.block_until_ready(sim.systems)
+        walls.append(time.time() - t)
+    return dict(wall_s=min(walls), times_s=walls, first_run_s=first, compile_warm_s=c1 - c0,
+                compile_timed_s=events.get("compile", 0.0) - c1, rebuilds=int(sim.rebuilds))

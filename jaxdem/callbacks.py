@@ -20,6 +20,7 @@ to each `Simulation.run`, so a display or a writer lives across chunks and phase
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import sys
 import time
@@ -120,6 +121,21 @@ def as_hooks(callbacks=None, progress=False, label=None):
     if progress and not hooks.shows_status:
         hooks.add(Progress())
     return hooks, True
+
+
+@contextlib.contextmanager
+def run_hooks(callbacks=None, progress=False, label=None, sim=None):
+    """The Hooks of one run as a context: yields (hooks, own). A caller that owns them
+    (as_hooks) reports the end when the block finishes normally, to `sim()` (the Simulation
+    current then), and closes them however the block ends."""
+    hooks, own = as_hooks(callbacks, progress, label)
+    try:
+        yield hooks, own
+        if own:
+            hooks.end(sim())
+    finally:
+        if own:
+            hooks.close()
 
 
 def _terminal(stream):

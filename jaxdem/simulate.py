@@ -307,16 +307,9 @@ class Simulation:
         checkpoint: an HDF5 path written every `checkpoint_every` steps and at the end.
         callbacks: host functions called between chunks (jaxdem.callbacks: a list, or the
         Hooks of a longer run that owns them); progress: add the progress display."""
-        from jaxdem.callbacks import as_hooks
-        hooks, own = as_hooks(callbacks, progress)
-        try:
-            out = self._run_steps(n_steps, hooks, own, checkpoint, checkpoint_every)
-            if own:
-                hooks.end(self)
-            return out
-        finally:
-            if own:
-                hooks.close()
+        from jaxdem.callbacks import run_hooks
+        with run_hooks(callbacks, progress, sim=lambda: self) as (hooks, own):
+            return self._run_steps(n_steps, hooks, own, checkpoint, checkpoint_every)
 
     def _run_steps(self, n_steps, hooks, own, checkpoint, checkpoint_every):
         done, records = 0, []
@@ -369,21 +362,15 @@ class Simulation:
                   callbacks=None):
         """Run chunks of `every` steps until the pure, scalar-valued `criterion(System)` holds
         for every member. Returns the steps taken; raises ConvergenceError after max_steps."""
-        from jaxdem.callbacks import as_hooks
-        hooks, own = as_hooks(callbacks, progress)
+        from jaxdem.callbacks import run_hooks
         check = batched_criterion(criterion)
         done = 0
-        try:
+        with run_hooks(callbacks, progress, sim=lambda: self) as (hooks, _):
             while not bool(np.all(np.asarray(check(self.systems)))):
                 if done >= max_steps:
                     raise ConvergenceError(f"{name} not reached within {max_steps} steps")
                 self.run(min(every, max_steps - done), callbacks=hooks)
                 done += min(every, max_steps - done)
-            if own:
-                hooks.end(self)
-        finally:
-            if own:
-                hooks.close()
         return done
 
     def _checkpoint(self, path):

@@ -29,7 +29,7 @@ import time
 
 import numpy as np
 
-from jaxdem.callbacks import Hooks, as_hooks
+from jaxdem.callbacks import Hooks, run_hooks
 from jaxdem.simulate import InstabilityError
 
 
@@ -204,15 +204,12 @@ class PhaseDriver(abc.ABC):
         then whole, and `save` + a resumed driver continue exactly). callbacks: host
         functions called between chunks, at each phase end and at the end
         (jaxdem.callbacks); a driver made with progress=True adds the progress display."""
-        self.hooks, _ = as_hooks(list(callbacks or ()), getattr(self, "progress", False),
-                                 self.label)
         try:
-            with deferred_sigint() as flag:
-                out = self._run(flag, fail_path, until, max_steps)
-            self.hooks.end(self.sim)
-            return out
+            with run_hooks(list(callbacks or ()), getattr(self, "progress", False), self.label,
+                           sim=lambda: self.sim) as (self.hooks, _):
+                with deferred_sigint() as flag:
+                    return self._run(flag, fail_path, until, max_steps)
         finally:
-            self.hooks.close()
             self.hooks = Hooks()
 
     def _run(self, flag, fail_path, until, max_steps):

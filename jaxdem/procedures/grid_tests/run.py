@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxdem.callbacks import Hooks
+from jaxdem.callbacks import Hooks, run_hooks
 from jaxdem.dynamics.step import average_ratio
 from jaxdem.grid import GridSet, generate_grid_set
 from jaxdem.procedures.grid_tests.boundary import _moving, asm_setup, mat_setup, srt_setup
@@ -126,10 +126,9 @@ def run_grid_test(path, test, out_dir=None, callbacks=None, **overrides):
         from jaxdem.io.atomic import check_writable
         check_writable(out_dir)
     grid = generate_grid_set(grid_cfg)
-    hooks = Hooks(callbacks, label=test.upper())
     try:
-        out, sim = RUNNERS[test](grid, tcfg, dtype, hooks=hooks)
-        hooks.end(sim)
+        with run_hooks(callbacks, label=test.upper(), sim=lambda: sim) as (hooks, _):
+            out, sim = RUNNERS[test](grid, tcfg, dtype, hooks=hooks)
     except GridTestError as exc:
         if not (out_dir and exc.sim is not None):
             raise
@@ -138,8 +137,6 @@ def run_grid_test(path, test, out_dir=None, callbacks=None, **overrides):
         with atomic_path(path) as tmp:
             exc.sim.save(tmp, attrs=dict(kind="grid-test-failed", test=test))
         raise GridTestError(str(exc), path=path) from None
-    finally:
-        hooks.close()
     out.update(config=str(path), grid_kind=int(grid_cfg.kind), n_balls=grid.n_balls,
                n_bonds=grid.n_bonds, beam_length=tcfg.beam_length, steps_total=int(sim.system.step),
                grid_strain_energy_J=float(sim.system.bond_strain), run_time_s=time.time() - t0,
