@@ -8,9 +8,9 @@
                                              the loss sum_k w_k ((y_k(p) - t_k) / t_k)^2 (+ the
                                              prior) of the free parameters (transforms.Bounded),
                                              each test built once on the chosen path (PATHS:
-                                             "static" = grid_statics.StaticGridTest, linear;
+                                             "static" = grid_tests.static.StaticGridTest, linear;
                                              "static-nonlinear" = StaticGridTest(nonlinear=True);
-                                             "dynamic" = grid_dynamic.DynamicGridTest), one
+                                             "dynamic" = grid_tests.dynamic.DynamicGridTest), one
                                              jitted value_and_grad of the whole loss
     minimize(problem, method=...)            L-BFGS (default) / Adam (optax) / Nelder-Mead
                                              (scipy, gradient-free baseline); history + stop
@@ -81,9 +81,9 @@ class Regularization:
 
 def make_test(grid, test, tcfg, path="static"):
     """The test object of `path` (PATHS) for `test` on `grid`: obj(values) -> the outputs of
-    grid_statics.OUTPUTS[test], obj.values0, obj.law. "static-nonlinear" needs
+    grid_tests.static.OUTPUTS[test], obj.values0, obj.law. "static-nonlinear" needs
     StaticGridTest's `nonlinear` argument and "dynamic" the module
-    jaxdem.procedures.grid_dynamic; a build without them raises a ConfigError naming `path`."""
+    jaxdem.procedures.grid_tests.dynamic; a build without them raises a ConfigError naming `path`."""
     import inspect
     from jaxdem.procedures.grid_tests import static as GS
     if path not in PATHS:
@@ -92,14 +92,14 @@ def make_test(grid, test, tcfg, path="static"):
         return GS.StaticGridTest(grid, test, tcfg)
     if path == "static-nonlinear":
         if "nonlinear" not in inspect.signature(GS.StaticGridTest).parameters:
-            raise ConfigError("path: 'static-nonlinear' needs grid_statics.StaticGridTest("
+            raise ConfigError("path: 'static-nonlinear' needs grid_tests.static.StaticGridTest("
                               "..., nonlinear=True), which this build does not have; use "
                               "path = \"static\"")
         return GS.StaticGridTest(grid, test, tcfg, nonlinear=True)
     try:
         from jaxdem.procedures.grid_tests.dynamic import DynamicGridTest
     except ImportError as exc:
-        raise ConfigError("path: 'dynamic' needs jaxdem.procedures.grid_dynamic."
+        raise ConfigError("path: 'dynamic' needs jaxdem.procedures.grid_tests.dynamic."
                           f"DynamicGridTest, which this build does not have ({exc}); use "
                           "path = \"static\"") from None
     return DynamicGridTest(grid, test, tcfg)
