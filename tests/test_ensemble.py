@@ -133,7 +133,7 @@ def test_plan_splits_by_grain_count(tmp_path):
 
 
 class _StandInParallel(types.ModuleType):
-    """A stand-in for jaxdem.parallel (being written elsewhere; tests only): a device that
+    """A stand-in for jaxdem.parallel (tests only): a device that
     holds `fits` members of any batch."""
 
     def __init__(self, fits):

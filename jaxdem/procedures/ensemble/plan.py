@@ -15,7 +15,6 @@ from __future__ import annotations
 import dataclasses
 import os
 
-from jaxdem import validation as V
 from jaxdem.procedures.ensemble.config import EnsembleConfig
 
 # pair slots per body of the estimate given to jaxdem.parallel: ~6 contacts per grain (3 pairs)
@@ -48,30 +47,27 @@ class Sizes:
     dtype: str
 
 
-def grain_counts(path, seeds):
-    """{seed: grains in its cloud} of a material config (host numpy: no compilation)."""
+def _material(path):
+    """(material config, its grid set or None) of a material TOML."""
     from jaxdem.procedures.genesis import load_material_config, make_grid
-    from jaxdem.procedures.genesis.specimen import _cloud
     cfg = load_material_config(path)
-    grid = make_grid(cfg)
+    return cfg, make_grid(cfg)
+
+
+def grain_counts(path, seeds, material=None):
+    """{seed: grains in its cloud} of a material config (host numpy: no compilation);
+    material: its (config, grid) when already loaded."""
+    from jaxdem.procedures.genesis.specimen import _cloud
+    cfg, grid = material or _material(path)
     return {s: int(len(_cloud(cfg, grid, s)[1])) for s in sorted(set(seeds))}
 
 
-def material_sizes(path, n_grains) -> Sizes:
-    from jaxdem.procedures.genesis import load_material_config, make_grid
-    cfg = load_material_config(path)
-    grid = make_grid(cfg)
+def material_sizes(material, n_grains) -> Sizes:
+    """What one member of `material` ((config, grid)) with n_grains grains costs."""
+    cfg, grid = material
     n = n_grains + (0 if grid is None else grid.n_balls)
     return Sizes(n, PAIR_SLOTS_PER_BODY * n, 0 if grid is None else grid.n_bonds,
                  6 if cfg.vessel.kind == "polyaxial" else 3, cfg.precision)
-
-
-def _parallel():
-    try:
-        from jaxdem import parallel
-    except ImportError:
-        return None
-    return parallel
 
 
 def make_plan(cfg: EnsembleConfig, max_batch=None, check_memory=True):
@@ -79,10 +75,11 @@ def make_plan(cfg: EnsembleConfig, max_batch=None, check_memory=True):
     max_batch: None (one batch per static structure, each checked to fit when
     check_memory), an int >= 1, or 'auto' (the largest batch that fits)."""
     groups, order = {}, []
-    counts = {}
+    counts, loaded = {}, {}
     for path in dict.fromkeys(cfg.material_for(m) for m in cfg.members):
+        loaded[path] = _material(path)          # each material config and grid made once
         counts[path] = grain_counts(path, [m.seed for m in cfg.members
-                                           if cfg.material_for(m) == path])
+                                           if cfg.material_for(m) == path], loaded[path])
     for i, m in enumerate(cfg.members):
         path = cfg.material_for(m)
         key = (path, counts[path][m.seed])
@@ -91,13 +88,10 @@ def make_plan(cfg: EnsembleConfig, max_batch=None, check_memory=True):
             order.append(key)
         groups[key].append(i)
     notes = []
-    sizes = {k: material_sizes(*k) for k in order}
-    par = _parallel() if (max_batch == "auto" or (max_batch is None and check_memory)) else None
-    if max_batch == "auto" and par is None:
-        raise V.ConfigError("--max-batch auto: jaxdem.parallel is not available in this "
-                            "jaxdem; give --max-batch N")
-    if max_batch is None and check_memory and par is None:
-        notes.append("memory check skipped: jaxdem.parallel is not available")
+    sizes = {k: material_sizes(loaded[k[0]], k[1]) for k in order}
+    par = None
+    if max_batch == "auto" or (max_batch is None and check_memory):
+        from jaxdem import parallel as par
     batches = []
     mats = {k[0] for k in order}
     for key in order:
