@@ -102,3 +102,14 @@ def require_same(saved, now, what, force=False, hint="") -> list:
                             f"{hint or 'start over (--fresh, or another --out) or pass --force to use it anyway'}",
                             diffs)
     return diffs
+
+
+def read_finished(path, now, what, force=False, hint=""):
+    """(saved summary, differences) of a finished unit of work (a study's case, an
+    ensemble's batch) whose summary.json is at `path`, checked against the fingerprint
+    `now` as require_same does; None when there is no such file (not finished)."""
+    if not os.path.exists(path):
+        return None
+    with open(path) as fh:
+        saved = json.load(fh)
+    return saved, require_same(saved.get("fingerprint"), now, what, force, hint)

@@ -100,13 +100,11 @@ def run_study(cfg: StudyConfig, out_dir, progress=True, fresh=False, force=False
         for t in tests:
             case_dir = os.path.join(out_dir, t.name)
             done = os.path.join(case_dir, "summary.json")
-            if not fresh and os.path.exists(done):
-                with open(done) as fh:
-                    saved = json.load(fh)
-                diffs = fp.require_same(saved.get("fingerprint"), expected_fingerprint(t),
-                                        f"case {t.name} in {case_dir}", force,
-                                        "run the study with --fresh to redo it, or --force to "
-                                        "reuse it anyway")
+            finished = None if fresh else fp.read_finished(
+                done, expected_fingerprint(t), f"case {t.name} in {case_dir}", force,
+                "run the study with --fresh to redo it, or --force to reuse it anyway")
+            if finished:
+                saved, diffs = finished
                 if diffs:
                     forced[t.name] = diffs
                 results[t.name] = saved

@@ -297,12 +297,11 @@ def run_ensemble(cfg: EnsembleConfig, out_dir, max_batch=None, progress=True, fr
             done = os.path.join(bdir, "summary.json")
             if fresh and os.path.exists(bdir):
                 shutil.rmtree(bdir)
-            if os.path.exists(done):
-                with open(done) as fh:
-                    saved = json.load(fh)
-                diffs = fp.require_same(saved.get("fingerprint"), batch_fingerprint(cfg, b),
+            finished = fp.read_finished(done, batch_fingerprint(cfg, b),
                                         f"batch {b.index} in {bdir}", force,
                                         "run with --fresh to redo it, or --force to reuse it")
+            if finished:
+                saved, diffs = finished
                 if diffs:
                     forced[b.index] = diffs
                 results.append(saved)
