@@ -288,11 +288,18 @@ class Simulation:
         self.systems = self._wall_list(self.systems.replace(pairs=pairs, x_ref=xs))
         self.rebuilds += 1
 
-    def apply(self, fn, *member_args):
+    def apply(self, fn, *member_args, where=None):
         """Change the state with a pure function fn(System, *args) -> System, applied to every
         member (each `member_args` array has a leading batch axis; a single specimen's has
-        length 1), then re-evaluate contact forces at the current positions."""
-        self.systems = self._refresh(jax.vmap(fn)(self.systems, *member_args))
+        length 1), then re-evaluate contact forces at the current positions. where: (B,)
+        bools; the members where it is False keep their state exactly (None: all change)."""
+        new = self._refresh(jax.vmap(fn)(self.systems, *member_args))
+        if where is not None:
+            m = jnp.asarray(where, bool)
+            new = jax.tree_util.tree_map(
+                lambda a, b: jnp.where(m.reshape(m.shape + (1,) * (a.ndim - 1)), a, b),
+                new, self.systems)
+        self.systems = new
 
     @property
     def system(self):

@@ -331,8 +331,10 @@ def test_test_inputs_are_traced_per_member(material):
         # the servo lag bound of test_stages_end_on_their_strains_under_the_confinement
         assert -tr["sigma_r"][peak, k] == pytest.approx(m.confinement, rel=10 * TEST.tol_pressure)
         assert abs(tr["eps_a"][-1, k]) <= TEST.tol_strain * m.cycle_strain
-    # the faster member (3 /s, 0.3 %) reverses earlier than the other: stages are per member
-    assert np.argmax(tr["stage"][:, 1] == 1) < np.argmax(tr["stage"][:, 0] == 1)
+    # the faster member (3 /s, 0.3 %) reverses sooner after its own start of loading than
+    # the other: stages are per member (and so is the start: each seats on its own)
+    turn = [np.argmax(tr["stage"][:, k] == 1) - np.argmax(tr["stage"][:, k] >= 0) for k in (0, 1)]
+    assert turn[1] < turn[0]
     assert tri.sim.batched
 
 
@@ -530,3 +532,34 @@ def test_a_fresh_study_makes_each_material_again_once(tmp_path, monkeypatch):
     calls.clear()
     S.run_study(study, str(tmp_path / "study2"), progress=False, fresh=False)
     assert calls == [False] * 4
+
+
+@pytest.mark.validation
+def test_members_seat_and_load_on_their_own_schedules(material):
+    """Per-member seating: in one batch a member confined at 4e5 Pa (twice the material's
+    pressure) seats far longer than one at 2e5 Pa; the earlier one starts loading at its
+    own seat test instead of holding until both are seated. Each member's per-step trace
+    up to its `done_at` equals the same member run alone (a Triaxial of one), and so do its
+    start of loading and its end, to 1e-9 relative (the vmapped step of a batch against the
+    plain step of one specimen may differ in round-off; measured bit-identical on this
+    CPU). With one seat end for the whole batch the 2e5 member would start loading at the
+    other's seat end and the start steps would differ, so the test fails."""
+    scene, systems = _specimens(material, n=2)
+    members = [T.TestMember(2e5, 0.0, 2.0, 5e-3), T.TestMember(4e5, 0.0, 2.0, 5e-3)]
+    tri = T.Triaxial(TEST, scene, systems, members, progress=False).run()
+    assert tri.loading_at[0] < tri.loading_at[1]          # seated at different tests
+    from jaxdem.procedures.ensemble import member_view
+    tr, rec = tri.trace(), tri.records()
+    for k, m in enumerate(members):
+        one = jax.tree_util.tree_map(lambda a: a[k:k + 1], systems)
+        alone = T.Triaxial(TEST, scene, one, [m], progress=False).run()
+        assert (alone.loading_at[0], alone.done_at[0]) == (tri.loading_at[k], tri.done_at[k])
+        ta, tb = alone.trace(), member_view(tr, k, tri.done_at[k])
+        assert len(tb["step"]) == len(ta["step"])
+        for key in ("eps_a", "sigma_d", "sigma_r", "eps_v", "stage", "step"):
+            a, b = ta[key][:, 0], tb[key][:, 0]
+            np.testing.assert_allclose(b, a, rtol=1e-9, atol=1e-9 * np.max(np.abs(a)), err_msg=key)
+        ra = TA.analyse(ta, alone.records(), 0)
+        rb = TA.analyse(tb, member_view(rec, k, tri.done_at[k]), 0)
+        for key in ("porosity", "resilient_modulus_Pa", "deviator_at_peak_Pa", "steps"):
+            assert rb[key] == pytest.approx(ra[key], rel=1e-9), key

@@ -69,8 +69,8 @@ class PhaseDriver(abc.ABC):
     `self.checkpoint_every`, the attributes `phases` (phase names in order) and `n_lim`
     (steps a phase may take), call `_start_phases()`, and implement the abstract methods
     below. Optional hooks with a default: `_advance(n)`, `_leave(name)`, `_after(name)`,
-    `_limit(name)`, `_accept(name, row)`. `_say` reports through `_show(text)`, which the
-    progress display shows (nothing without one)."""
+    `_limit(name)`, `_accept(name, row)`, `_members_done(name, done, ok)`. `_say` reports
+    through `_show(text)`, which the progress display shows (nothing without one)."""
 
     @abc.abstractmethod
     def _enter(self, name):
@@ -226,7 +226,8 @@ class PhaseDriver(abc.ABC):
             check = self._criterion(name)
             while check is not None:
                 taken = self._step - self.phase_start
-                ok = taken > 0 and bool(np.all(check()))
+                done = np.asarray(check()) if taken > 0 else None
+                ok = done is not None and bool(np.all(done))
                 if not ok and max_steps is not None and self._step - start >= max_steps:
                     return self          # interrupted: the resumed run takes this record
                 if flag["hit"] and not ok:   # Ctrl-C: the same safe point as max_steps
@@ -236,6 +237,8 @@ class PhaseDriver(abc.ABC):
                     raise Interrupted(self._step, path)
                 row = self._record()
                 self._say(row, name, force=ok)
+                if done is not None:
+                    self._members_done(name, done, ok)
                 if ok:
                     break
                 if taken >= self._limit(name):
@@ -275,6 +278,12 @@ class PhaseDriver(abc.ABC):
 
     def _after(self, name):
         pass
+
+    def _members_done(self, name, done, ok):
+        """After each test of the criterion (done: one bool per member; ok: all done) and its
+        record: where members move on one by one (the triaxial seat), they do so here. The
+        criterion itself stays pure, so an interrupted run that tests it again on resume
+        takes the same decisions."""
 
     def _limit(self, name):
         """Steps after which the phase is judged (failure unless `_accept`)."""

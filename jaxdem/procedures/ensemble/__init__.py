@@ -10,16 +10,16 @@ members.csv, summary.json and mr_porosity.png (MR against porosity, the gain fac
 porosity with its uncertainty).
 
 Modules: config (the TOML schema, `load_ensemble_config`), plan (`make_plan`, `format_plan`),
-run (`run_batch`, `run_ensemble`, `EnsembleTriaxial` and the early-finish policy), table
+run (`run_batch`, `run_ensemble` and the early-finish policy), table
 (members tables, gain factor, summary), figures (`write_mr_porosity`).
 """
 from jaxdem.procedures.ensemble.config import (EnsembleConfig, MemberSpec, load_ensemble_config)
 from jaxdem.procedures.ensemble.plan import Batch, format_plan, make_plan
-from jaxdem.procedures.ensemble.run import (EnsembleTriaxial, batch_fingerprint, member_view,
-                                            parse_max_batch, run_batch, run_ensemble)
+from jaxdem.procedures.ensemble.run import (batch_fingerprint, member_view, parse_max_batch,
+                                            run_batch, run_ensemble)
 from jaxdem.procedures.ensemble.table import COLUMNS, gain, summary_table, write_outputs
 
-__all__ = ["Batch", "COLUMNS", "EnsembleConfig", "EnsembleTriaxial", "MemberSpec",
+__all__ = ["Batch", "COLUMNS", "EnsembleConfig", "MemberSpec",
            "batch_fingerprint", "format_plan", "gain", "load_ensemble_config", "make_plan",
            "member_view", "parse_max_batch", "run_batch", "run_ensemble", "summary_table",
            "write_outputs"]

@@ -14,20 +14,18 @@ Known limitation of a batched genesis: when the members expel grains while calmi
 give members different sizes. The batch's members are then run one by one, genesis and
 test (OUT/batches/<k>/solo_<i>/), which the output and the summary say (`solo`).
 
-Members that finish early (the policy). The `Triaxial` driver ends its load
-phase when EVERY member has finished; until then a finished member keeps being stepped
-with the others (its platens held at the last target, its lateral servo on): it neither
-stalls the others (one program, no member waits) nor is read after its end.
-`EnsembleTriaxial` notes, for each member, the step of the first check at which it was
-finished, which is where the same member run alone stops; its result is analysed from its
-records up to that step only (masked), so it equals the member run alone to round-off
+Members that finish early (the policy). The `Triaxial` driver tests each member at the
+steps it would be tested at alone: a member starts loading at the first seat test it
+passes and is done (`done_at`) at the first loading test at which its last stage has
+landed, which is where the same member run alone stops. The batch steps on until every
+member is done; until then a done member keeps being stepped with the others (its platens
+held at the last target, its lateral servo on): it neither stalls the others (one
+program, no member waits) nor is read after its end: its result is analysed from its
+records up to `done_at` only (masked), so it equals the member run alone to round-off
 (tests/test_ensemble.py: 0.2 % and 1 % cycles in one batch, ~5x apart in loading steps;
-measured bit-identical to the solo runs on CPU, asserted to 1e-9 relative). Its final
-state in the batch is the state at the batch's end, not at its own. Not masked: the
-seating, which also ends only when every member is seated, so a member seated earlier
-seats longer than it would alone; members of one batch with different strain rates (the
-seat's servo speed limit) or materials can so differ from their solo runs by more than
-round-off (the test keeps their seating equal).
+tests/test_triaxial.py: two confinements that seat for different times; both measured
+bit-identical to the solo runs on CPU, asserted to 1e-9 relative). Its final state in
+the batch is the state at the batch's end, not at its own.
 """
 from __future__ import annotations
 
@@ -56,42 +54,6 @@ def parse_max_batch(text):
     if v < 1:
         raise V.ConfigError(f"--max-batch: must be >= 1 or 'auto'; got {v}")
     return v
-
-
-class EnsembleTriaxial(Triaxial):
-    """`Triaxial` that notes `done_at[k]`: the step of the first check of the load phase at
-    which member k was finished (None: not yet). Saved beside each checkpoint."""
-
-    def __init__(self, *a, **kw):
-        super().__init__(*a, **kw)
-        self.done_at = [None] * len(self.members)
-
-    def _criterion(self, name):
-        check = super()._criterion(name)
-        if name != "load" or check is None:
-            return check
-
-        def noted():
-            ok = np.asarray(check())
-            if self._step > self.phase_start:
-                steps = np.asarray(self.sim.systems.step)
-                for k in np.nonzero(ok)[0]:
-                    if self.done_at[k] is None:
-                        self.done_at[k] = int(steps[k])
-            return ok
-        return noted
-
-    def save(self, path):
-        super().save(path)
-        from jaxdem.io.atomic import write_json
-        write_json(path + ".done_at.json", self.done_at)
-
-    def restore(self, path):
-        super().restore(path)
-        if os.path.exists(path + ".done_at.json"):
-            with open(path + ".done_at.json") as fh:
-                self.done_at = json.load(fh)
-        return self
 
 
 def member_view(tree, k, upto=None):
@@ -161,8 +123,8 @@ def _test(cfg, mcfg, test, scene, systems, members, tdir, name, progress, force,
     warnings = QS.check_triaxial(test, members, QS.grain_properties(systems), progress and name)
     scene = scene_for_test(scene, any(m.suction > 0 for m in members))
     ckpt = os.path.join(tdir, "checkpoint.h5")
-    tri = EnsembleTriaxial(test, scene, systems, members, progress=progress, checkpoint=ckpt,
-                           checkpoint_every=20000, name=name)
+    tri = Triaxial(test, scene, systems, members, progress=progress, checkpoint=ckpt,
+                   checkpoint_every=20000, name=name)
     # each member measured with its own material's spheres (packing.regions)
     tri.regions = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *[
         material_regions(mcfg, member_system(systems, k).walls) for k in range(len(members))])

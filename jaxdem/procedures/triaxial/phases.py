@@ -1,5 +1,15 @@
 """The host driver of the triaxial test: `Triaxial`, a PhaseDriver that runs the phases
-`PHASES` (wet, seat, load) on a batch of specimens, and `TriaxialError`, its failure."""
+`PHASES` (wet, seat, load) on a batch of specimens, and `TriaxialError`, its failure.
+
+Each member seats and loads on its own schedule, as it would alone: it is tested at the
+steps it would be tested at alone (seating every check_every steps from the start of the
+seat, loading every record_every steps from its own start of loading), starts loading at
+the first seat test it passes, and its end (`done_at`) is the first loading test at which
+its last stage has landed. The batch steps on until every member is done; a member that
+is done holds (platens at the last target, lateral servo on) and is not read after
+`done_at`. The chunks end at every step where some member is due a test, so the batch's
+records (the measurement spheres, every chunk) are denser than a member's alone; the
+per-step trace, and so every wall-based result, is the member's own."""
 from __future__ import annotations
 
 import dataclasses
@@ -89,6 +99,10 @@ class Triaxial(PhaseDriver):
         self.monitor = _monitor(scene)
         self.traces = []
         self._start_phases()
+        # per member: the step of its start of loading and of its end (None: not yet), and
+        # the driver step of its next test (the schedule above)
+        self.loading_at, self.done_at = [None] * n, [None] * n
+        self._next = np.zeros(n, np.int64)
 
     phases = PHASES
 
@@ -125,7 +139,8 @@ class Triaxial(PhaseDriver):
 
     def _record(self):
         row = jax.tree_util.tree_map(np.asarray, self.monitor(self.sim.systems, self.x0, self.regions))
-        row["phase"] = np.full(row["step"].shape, self.phase, np.int32)
+        row["phase"] = np.where(self._flags(self.loading_at), PHASES.index("load"),
+                                self.phase).astype(np.int32)
         self.history.append(row)
         return row
 
@@ -159,20 +174,67 @@ class Triaxial(PhaseDriver):
             f = t.v_lim_factor
             self.sim.apply(lambda s, pc, r: _seat(s, pc, r, f), self._per_member("confinement"),
                            self._per_member("strain_rate"))
+            self._next[:] = self._step + t.check_every
         else:
-            sched, tol = self.schedule()
-            dt = self.sim.systems.dt.dtype
-            ax = self.axis
-            self.sim.apply(lambda s, e, tl: _load(s, e, tl, ax), jnp.asarray(sched, dt),
-                           jnp.asarray(tol, dt))
-            self.x0 = self.sim.systems.bodies.position
+            rest = ~self._flags(self.loading_at)
+            if rest.any():
+                self._start_loading(rest)
+
+    @staticmethod
+    def _flags(at):
+        return np.asarray([a is not None for a in at])
+
+    def _start_loading(self, mask):
+        """The members in `mask` start loading now (each its own x0 and test schedule)."""
+        sched, tol = self.schedule()
+        dt = self.sim.systems.dt.dtype
+        ax = self.axis
+        self.sim.apply(lambda s, e, tl: _load(s, e, tl, ax), jnp.asarray(sched, dt),
+                       jnp.asarray(tol, dt), where=mask)
+        x = self.sim.systems.bodies.position
+        self.x0 = jnp.where(jnp.asarray(mask)[:, None, None], x, self.x0)
+        steps = np.asarray(self.sim.systems.step)
+        for k in np.nonzero(mask)[0]:
+            self.loading_at[k] = int(steps[k])
+            self._next[k] = self._step + self.test.record_every
 
     def _criterion(self, name):
+        """Per member: seated or loading (seat), done (load), from the tests due now. Pure:
+        what it finds is acted on in `_members_done`."""
         if name == "wet":
             return None
-        crit = (batched_criterion(seat_criterion(self.test.tol_pressure, self.test.seat_aratio))
-                if name == "seat" else batched_criterion(finished))
-        return lambda: np.asarray(crit(self.sim.systems))
+        seated = batched_criterion(seat_criterion(self.test.tol_pressure, self.test.seat_aratio))
+        ended = batched_criterion(finished)
+
+        def check():
+            due = self._next == self._step
+            loading = self._flags(self.loading_at)
+            fin = due & loading & np.asarray(ended(self.sim.systems))
+            seat = due & ~loading
+            if name == "seat":
+                seat = seat & np.asarray(seated(self.sim.systems))
+            else:
+                seat = np.zeros_like(seat)
+            self._hits = dict(seated=seat, finished=fin)
+            if name == "seat":
+                return loading | seat
+            return self._flags(self.done_at) | fin
+        return check
+
+    def _members_done(self, name, done, ok):
+        h, t = self._hits, self._step
+        steps = np.asarray(self.sim.systems.step)
+        for k in np.nonzero(h["finished"])[0]:
+            if self.done_at[k] is None:
+                self.done_at[k] = int(steps[k])
+        due = self._next == t
+        loading = self._flags(self.loading_at)
+        self._next[due] = t + np.where(loading[due], self.test.record_every, self.test.check_every)
+        newly = h["seated"] & ~loading
+        if newly.any():
+            self._start_loading(newly)
+            if not ok:                 # its first loading record, as alone at its load start
+                self._record()
 
     fingerprint = None      # set by run_triaxial: what made this test (saved with its state)
 
@@ -182,6 +244,8 @@ class Triaxial(PhaseDriver):
         from jaxdem.io.hdf5 import save_records, save_tree
         attrs = dict(kind="triaxial-checkpoint", members=[dataclasses.asdict(m) for m in self.members],
                      unconverged=self._unconverged, fingerprint=self.fingerprint or {},
+                     member_tests=dict(loading_at=self.loading_at, done_at=self.done_at,
+                                       next=[int(v) for v in self._next]),
                      **self._position())
         with atomic_path(path) as tmp:
             self.sim.save(tmp, attrs=attrs)
@@ -201,6 +265,9 @@ class Triaxial(PhaseDriver):
         attrs = load_attrs(path, "system", kind="triaxial-checkpoint")
         self._restore_position(attrs)
         self._unconverged.extend(json.loads(attrs.get("unconverged", "[]")))
+        tests = json.loads(attrs["member_tests"])
+        self.loading_at, self.done_at = tests["loading_at"], tests["done_at"]
+        self._next = np.asarray(tests["next"], np.int64)
         self.history = self._load_history(path)
         trace = self._load_group(path, "trace")
         self.traces = [trace] if trace else []
@@ -212,14 +279,21 @@ class Triaxial(PhaseDriver):
         return self.test.n_lim
 
     def _chunk(self, name):
-        return self.test.check_every if name == "seat" else self.test.record_every
+        """To the next step where some member is due a test."""
+        return max(int(self._next.min()) - self._step, 1)
 
     def _limit(self, name):
-        return min(self.test.seat_n_lim, self.test.n_lim) if name == "seat" else self.test.n_lim
+        """Seating is judged at the first of its tests at or after seat_n_lim, as alone."""
+        if name != "seat":
+            return self.test.n_lim
+        lim, every = min(self.test.seat_n_lim, self.test.n_lim), self.test.check_every
+        return -(-lim // every) * every
 
     def _accept(self, name, row):
-        """Seating may end unconverged in the average ratio, never off the confinement."""
-        ok = name == "seat" and bool(np.all(row["servo_error"] <= self.test.tol_pressure))
+        """Seating may end unconverged in the average ratio, never off the confinement (of
+        the members still seating: the others are loading)."""
+        seating = ~self._flags(self.loading_at)
+        ok = name == "seat" and bool(np.all(row["servo_error"][seating] <= self.test.tol_pressure))
         if ok and self.progress:
             print(f"[{self.name}] seating: average ratio {np.max(row['aratio']):.3g} still above "
                   f"{self.test.seat_aratio} after {self.test.seat_n_lim} steps; loading anyway",
