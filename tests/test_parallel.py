@@ -146,3 +146,46 @@ def test_sharded_batch_runs_as_one_program_with_the_same_numbers(walls):
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          timeout=300, cwd=os.path.dirname(HERE))
     assert out.returncode == 0 and "OK" in out.stdout, out.stdout[-3000:] + out.stderr[-3000:]
+
+
+def _flight(scale, steps=1500):
+    """64 balls on a 5 cm lattice in free flight (no contact within the run: the gaps are
+    3 cm, a ball travels at most ~1.3 cm), velocities `scale` times one random set."""
+    import numpy as np
+    from jaxdem.bodies import make_spheres
+    from jaxdem.contacts import hill_params
+    from jaxdem.scene import PairInteraction, Scene, TimestepPolicy, make_system
+    g = np.arange(4) * 0.05
+    x = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+    v = np.random.default_rng(3).normal(0.0, 0.3, x.shape) * scale
+    b = make_spheres(x, np.full(len(x), 0.01), density=2650.0, young=29e9, poisson=0.15,
+                     velocity=v)
+    sc = Scene((PairInteraction("gg", "hill"),), (-0.1,) * 3, (0.25,) * 3, skin=1.5e-3,
+               timestep=TimestepPolicy("fixed"))
+    return sc, make_system(sc, b, params=(hill_params(),), dt=1e-5)
+
+
+def test_a_batch_rebuilds_as_often_as_the_member_that_moves_most():
+    """The neighbour-list policy of a batch: its lists are rebuilt, for every member, at the
+    steps where some member's guard (a body within half a skin of where its list was built)
+    fails. Where one member moves at least as far as every other over every interval (here:
+    the same flight at 1x, 0.5x and 0.25x the speed), the batch therefore rebuilds exactly
+    when, and as often as, that member alone: never more often than its fastest-moving
+    member needs. (Where no member dominates, e.g. one moves early and another late, the
+    count lies between the largest member's alone and the sum of theirs: any policy that
+    keeps every member's list valid must rebuild for each of them.) Exact counts."""
+    import jax
+    import jax.numpy as jnp
+    from jaxdem.simulate import Simulation
+    alone = []
+    for scale in (1.0, 0.5, 0.25):
+        sc, s = _flight(scale)
+        sim = Simulation(sc, s, chunk=100)
+        sim.run(1500)
+        alone.append(sim.rebuilds)
+    sc, _ = _flight(1.0)
+    batch = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *[_flight(k)[1] for k in (1.0, 0.5, 0.25)])
+    sim = Simulation(sc, batch, batched=True, chunk=100)
+    sim.run(1500)
+    assert alone[0] > alone[1] > alone[2] > 0          # the members need different counts
+    assert sim.rebuilds == alone[0]
