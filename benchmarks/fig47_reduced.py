@@ -62,6 +62,16 @@ def line_fit(n, m):
     return out
 
 
+def porosity_outside_band(member_tag):
+    """The member's porosity (grains only) over the whole vessel cross-section outside
+    |z - z_plane| < r_max (benchmarks/fig47_porosity_profile.py): z_plane the grid balls'
+    mean height, or the vessel's mid-height without grid."""
+    import fig47_porosity_profile as pp
+    m = pp.load(os.path.join(WORK, "members", member_tag, "batches", "0", "genesis", "material_0.h5"))
+    z = float(np.mean(m["x"][m["grid"], 2])) if m["grid"].any() else 0.5 * (m["lo"][2] + m["hi"][2])
+    return pp.band_porosity(m, z, float(m["r"][~m["grid"]].max()))
+
+
 def seed_scatter(rows):
     """Per (grid, mu_CA) point: members, mean and sample standard deviation over seeds."""
     out = []
@@ -148,6 +158,8 @@ def report(cfg, rows, ran, args, t0, load0):
     fits = {k: line_fit([r["porosity"] for r in v], [r["mr_secant_Pa"] for r in v])
             for k, v in sets.items()}
     g = gain(rows, cfg.target_porosity)
+    band = [dict(r, porosity=porosity_outside_band(r["tag"])) for r in rows]
+    g_band = gain(band, None)
     scatter = seed_scatter(rows)
     tr = trend(fits, g)
     os.makedirs(WORK, exist_ok=True)
@@ -162,6 +174,8 @@ def report(cfg, rows, ran, args, t0, load0):
                 members_run=[r["tag"] for r in rows], members_not_run=missing, members_started=started,
                 this_call=ran, members=table, fits=fits, gain_factor=g, seed_scatter=scatter,
                 trend=tr, memo=dict(gain_at_0_323=1.8, gain_range=[1.0, 2.5]),
+                porosity_outside_band={r["tag"]: r["porosity"] for r in band},
+                gain_factor_outside_band=g_band,
                 figure="benchmarks/results/fig47_reduced.png")
     with open(os.path.join(RESULTS, "fig47_reduced.json"), "w") as fh:
         json.dump(data, fh, indent=1, default=float)
@@ -235,6 +249,20 @@ def report(cfg, rows, ran, args, t0, load0):
             verdict += ("; the gain factor is EXTRAPOLATED (the grid and no-grid porosity ranges "
                         "do not overlap), so this rests on the lines' extrapolation, not on data")
         L.append(f"- {k}: {verdict}")
+    L += ["", "Sensitivity to where porosity is measured (not the memo's method): the grid "
+          "specimens' excess porosity sits largely (about half or more) in a loose band at the grid plane "
+          "(benchmarks/results/fig47_porosity_profile.md), which the measurement spheres, centred "
+          "on that plane, weigh heavily (~30 % of their volume lies within 6 mm of it here, ~10 % in "
+          "the full specimen). With each member's porosity taken instead over the whole vessel "
+          "cross-section outside |z - z_plane| < r_max (grains only, wall layers included, so the "
+          "values sit above the spheres'):", ""]
+    if "ratio" in g_band:
+        err = (f" ± {g_band['ratio_stderr']:.3f}" if g_band.get("ratio_stderr") is not None
+               else " (uncertainty n/a: too few members)")
+        L.append(f"- gain factor at porosity {g_band['at']:.4f} ({g_band['at_from']}): "
+                 f"{g_band['ratio']:.3f}{err}{' [extrapolated]' if g_band['extrapolated'] else ''}.")
+    else:
+        L.append(f"- gain factor: n/a ({g_band['unavailable']}).")
     L += ["", "Figure: benchmarks/results/fig47_reduced.png (members, lines, gain factor).",
           "Member outputs: benchmarks/_work/fig47_reduced/members/<member>/ (members.json, summary.json)."]
     write_report("fig47_reduced.md", L)
