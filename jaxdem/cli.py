@@ -146,13 +146,20 @@ def cmd_study(args):
 
 
 def cmd_ensemble(args):
-    from jaxdem.procedures.ensemble import (load_ensemble_config, parse_max_batch, run_ensemble,
-                                            summary_table)
+    from jaxdem.procedures.ensemble import (load_ensemble_config, merge_ensemble, parse_max_batch,
+                                            parse_share, run_ensemble, summary_table)
     cfg = load_ensemble_config(args.config)
     max_batch = parse_max_batch(args.max_batch)
+    if args.merge and args.members_of:
+        from jaxdem.validation import ConfigError
+        raise ConfigError("--merge and --members-of: merge the finished parts, or run one")
+    share = None if args.merge else parse_share(args.members_of)
     _writable(args.out)
-    summary = run_ensemble(cfg, args.out, max_batch=max_batch, progress=not args.quiet,
-                           fresh=args.fresh, force=args.force)
+    if args.merge:
+        summary = merge_ensemble(cfg, args.merge, args.out)
+    else:
+        summary = run_ensemble(cfg, args.out, max_batch=max_batch, progress=not args.quiet,
+                               fresh=args.fresh, force=args.force, share=share)
     print()
     print(f"{summary['name']} ensemble (compression positive)")
     print(summary_table(summary))
@@ -271,6 +278,11 @@ COMMANDS = (
                  help="at most N members a batch; auto: the largest that fits the device "
                       "(default: one batch per static structure, checked to fit)"),
              opt("--fresh", action="store_true", help="start over (default: resume)"),
+             opt("--members-of", default=None, metavar="h/H|auto",
+                 help="run only the members i with i %% H == h (process h of H, each with its "
+                      "own --out); auto: jax.distributed's process index and count"),
+             opt("--merge", nargs="+", default=None, metavar="DIR",
+                 help="combine the finished --out folders of the processes into --out"),
              FORCE, QUIET)),
     Command("calibrate", "fit grid parameters to test targets (linear static, non-linear "
             "static or dynamic path)", "jaxdem.calibrate.cli:cmd_calibrate",

@@ -70,17 +70,59 @@ def material_sizes(material, n_grains) -> Sizes:
                  6 if cfg.vessel.kind == "polyaxial" else 3, cfg.precision)
 
 
-def make_plan(cfg: EnsembleConfig, max_batch=None, check_memory=True):
+def parse_share(text):
+    """`--members-of h/H` -> (h, H): this process runs the members i with i % H == h (h in
+    0 .. H-1); 'auto' -> (jax.process_index(), jax.process_count()) of a jax.distributed run
+    (initialized by the caller, or here by `jax.distributed.initialize()` from the cluster's
+    environment: SLURM, Open MPI, ...); None -> None (every member)."""
+    from jaxdem import validation as V
+    if text is None or isinstance(text, tuple):
+        return text
+    if text == "auto":
+        import jax
+        if not jax.distributed.is_initialized():
+            try:
+                jax.distributed.initialize()
+            except (ValueError, RuntimeError) as exc:
+                raise V.ConfigError(f"--members-of auto: jax.distributed.initialize() found no "
+                                    f"cluster environment ({exc}); pass h/H instead") from None
+        return jax.process_index(), jax.process_count()
+    try:
+        h, n = (int(v) for v in text.split("/"))
+    except ValueError:
+        raise V.ConfigError(f"--members-of: expected h/H (e.g. 0/4) or 'auto'; got {text!r}") from None
+    if n < 1 or not 0 <= h < n:
+        raise V.ConfigError(f"--members-of {text}: needs H >= 1 and 0 <= h <= H-1")
+    return h, n
+
+
+def shared_members(cfg: EnsembleConfig, share):
+    """The member indices that process share = (h, H) runs (all for None)."""
+    if share is None:
+        return list(range(len(cfg.members)))
+    h, n = share
+    return [i for i in range(len(cfg.members)) if i % n == h]
+
+
+def make_plan(cfg: EnsembleConfig, max_batch=None, check_memory=True, share=None):
     """(batches, notes): the batches in run order and lines on the memory check.
     max_batch: None (one batch per static structure, each checked to fit when
-    check_memory), an int >= 1, or 'auto' (the largest batch that fits)."""
+    check_memory), an int >= 1, or 'auto' (the largest batch that fits). share: (h, H),
+    only the members of process h of H (`shared_members`); None: all."""
     groups, order = {}, []
     counts, loaded = {}, {}
-    for path in dict.fromkeys(cfg.material_for(m) for m in cfg.members):
+    mine = shared_members(cfg, share)
+    if not mine:
+        from jaxdem import validation as V
+        raise V.ConfigError(f"--members-of {share[0]}/{share[1]}: selects no member (the "
+                            f"ensemble has {len(cfg.members)})")
+    for path in dict.fromkeys(cfg.material_for(cfg.members[i]) for i in mine):
         loaded[path] = _material(path)          # each material config and grid made once
-        counts[path] = grain_counts(path, [m.seed for m in cfg.members
-                                           if cfg.material_for(m) == path], loaded[path])
-    for i, m in enumerate(cfg.members):
+        counts[path] = grain_counts(path, [cfg.members[i].seed for i in mine
+                                           if cfg.material_for(cfg.members[i]) == path],
+                                    loaded[path])
+    for i in mine:
+        m = cfg.members[i]
         path = cfg.material_for(m)
         key = (path, counts[path][m.seed])
         if key not in groups:
@@ -129,7 +171,9 @@ def make_plan(cfg: EnsembleConfig, max_batch=None, check_memory=True):
 
 def format_plan(cfg: EnsembleConfig, batches, notes=()):
     """The plan as the command prints it before running."""
-    lines = [f"ensemble {cfg.name}: {len(cfg.members)} members in {len(batches)} "
+    n = sum(len(b.members) for b in batches)
+    of = "" if n == len(cfg.members) else f" (of {len(cfg.members)})"
+    lines = [f"ensemble {cfg.name}: {n} members{of} in {len(batches)} "
              f"batch{'es' if len(batches) != 1 else ''}, run one after another"]
     for b in batches:
         lines.append(f"  batch {b.index}: {len(b.members)} member{'s' if len(b.members) != 1 else ''} "

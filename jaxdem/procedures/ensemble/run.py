@@ -39,7 +39,7 @@ import numpy as np
 
 from jaxdem import validation as V
 from jaxdem.procedures.ensemble.config import EnsembleConfig
-from jaxdem.procedures.ensemble.plan import Batch, format_plan, make_plan
+from jaxdem.procedures.ensemble.plan import Batch, format_plan, make_plan, parse_share
 from jaxdem.procedures.triaxial import Triaxial
 
 
@@ -237,18 +237,21 @@ def run_batch(cfg: EnsembleConfig, batch: Batch, bdir, progress=True, force=Fals
 
 
 def run_ensemble(cfg: EnsembleConfig, out_dir, max_batch=None, progress=True, fresh=False,
-                 force=False, check_memory=True, say=print):
+                 force=False, check_memory=True, say=print, share=None):
     """The plan (printed), every batch one after another, then the tables, results.h5, the
     MR-porosity figure with the gain factor and summary.json. A finished batch (its
     summary.json) is read back when its fingerprint matches (a mismatch is refused unless
-    force; fresh: every batch is run again from the start)."""
+    force; fresh: every batch is run again from the start). share: (h, H) or 'auto' (see
+    `parse_share`): only this process's members, whose folder `merge_ensemble` later
+    combines with the other processes'."""
     import jax
     from jaxdem.io import fingerprint as fp
     from jaxdem.procedures.ensemble.table import write_outputs
     from jaxdem.procedures.triaxial import material_precision
     from jaxdem.simulate import free_compiled_if_crowded
     t0 = time.time()
-    batches, notes = make_plan(cfg, max_batch, check_memory)
+    share = parse_share(share)
+    batches, notes = make_plan(cfg, max_batch, check_memory, share)
     say(format_plan(cfg, batches, notes))
     os.makedirs(out_dir, exist_ok=True)
     results, forced, reused = [], {}, []
@@ -278,4 +281,43 @@ def run_ensemble(cfg: EnsembleConfig, out_dir, max_batch=None, progress=True, fr
         jax.config.update("jax_enable_x64", x64)
     return write_outputs(cfg, out_dir, batches, results, dict(
         plan=[b.to_dict() for b in batches], plan_notes=list(notes), reused_batches=reused,
-        forced_mismatch=forced, max_batch=max_batch, wall_s=time.time() - t0))
+        forced_mismatch=forced, max_batch=max_batch, members_of=share, wall_s=time.time() - t0))
+
+
+def merge_ensemble(cfg: EnsembleConfig, parts, out_dir):
+    """Combine the folders of the processes of one ensemble (each run with its own
+    `--members-of h/H`) into out_dir: the tables, results.h5, figure and summary.json of
+    the whole ensemble, as one process would have written them (the batches renumbered in
+    the order of `parts`). Every part must be finished, made by this config and code (each
+    batch's fingerprint), and together they must hold every member exactly once."""
+    from jaxdem.io import fingerprint as fp
+    from jaxdem.procedures.ensemble.table import write_outputs
+    batches, results, dirs, seen = [], [], [], {}
+    for part in parts:
+        path = os.path.join(part, "summary.json")
+        if not os.path.exists(path):
+            raise V.ConfigError(f"--merge {part}: no summary.json (that process has not finished)")
+        with open(path) as fh:
+            plan = json.load(fh)["plan"]
+        for d in plan:
+            b = Batch(**dict(d, members=tuple(d["members"])))
+            bdir = os.path.join(part, "batches", str(b.index))
+            got = fp.read_finished(os.path.join(bdir, "summary.json"), batch_fingerprint(cfg, b),
+                                   f"batch {b.index} in {bdir}", False,
+                                   "merge only folders run with this config and code")
+            if not got:
+                raise V.ConfigError(f"--merge {part}: batch {b.index} has not finished ({bdir})")
+            for i in b.members:
+                if i in seen:
+                    raise V.ConfigError(f"--merge: member {i} is in both {seen[i]} and {part}")
+                seen[i] = part
+            res = dict(got[0], members=[dict(r, batch=len(batches)) for r in got[0]["members"]])
+            batches.append(dataclasses.replace(b, index=len(batches)))
+            results.append(res)
+            dirs.append(bdir)
+    missing = sorted(set(range(len(cfg.members))) - set(seen))
+    if missing:
+        raise V.ConfigError(f"--merge: members {missing} are in none of the parts {list(parts)}")
+    return write_outputs(cfg, out_dir, batches, results, dict(
+        plan=[b.to_dict() for b in batches], merged_from=[os.path.abspath(p) for p in parts],
+        reused_batches=[b.index for b in batches], forced_mismatch={}), batch_dirs=dirs)

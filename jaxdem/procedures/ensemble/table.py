@@ -87,16 +87,19 @@ def _cell(v):
     return v
 
 
-def write_outputs(cfg, out_dir, batches, results, extra):
-    """members.json/.csv, results.h5, mr_porosity.png and summary.json; the summary."""
+def write_outputs(cfg, out_dir, batches, results, extra, batch_dirs=None):
+    """members.json/.csv, results.h5, mr_porosity.png and summary.json; the summary.
+    batch_dirs: each batch's folder (default out_dir/batches/<index>)."""
     import h5py
     from jaxdem.io.atomic import atomic_path, write_json
     from jaxdem.procedures.ensemble.figures import write_mr_porosity
     rows, where = [], {}
-    for b, res in zip(batches, results):
+    if batch_dirs is None:
+        batch_dirs = [os.path.join(out_dir, "batches", str(b.index)) for b in batches]
+    for bdir, res in zip(batch_dirs, results):
         for j, r in enumerate(res["members"]):
             rows.append(r)
-            where[r["member"]] = (os.path.join(out_dir, "batches", str(b.index), "members.h5"), str(j))
+            where[r["member"]] = (os.path.join(bdir, "members.h5"), str(j))
     rows.sort(key=lambda r: r["member"])
     table = [{c: r.get(c) for c in COLUMNS} for r in rows]
     write_json(os.path.join(out_dir, "members.json"), table)
