@@ -72,6 +72,18 @@ def _find_near_walls(x, r, walls, margin, capacity):
     return idx.astype(jnp.int32), jnp.sum(near), wall_offsets(walls)
 
 
+# XLA options of the compiled chunk loop. On the CPU the fusion emitters make this loop
+# slower: benchmarks/kernel_speed.py measures the loop with and without them (ratios in
+# benchmarks/results/kernel_speed.md; float64 results equal to the bit). Other backends
+# keep XLA's defaults.
+CPU_LOOP_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
+
+
+def loop_compiler_options():
+    """The compiler options of the time loop on the default backend (None: XLA's own)."""
+    return dict(CPU_LOOP_OPTIONS) if jax.default_backend() == "cpu" else None
+
+
 @lru_cache(maxsize=None)
 def _compiled(scene, record_fn, chunk, batched=True):
     """The chunk runner. Systems are stored with a leading batch axis; a single specimen
@@ -85,7 +97,7 @@ def _compiled(scene, record_fn, chunk, batched=True):
     else:
         record = record_fn
 
-    @jax.jit
+    @partial(jax.jit, compiler_options=loop_compiler_options())
     def run(systems, n):
         if not batched:
             systems = jax.tree_util.tree_map(lambda a: a[0], systems)
