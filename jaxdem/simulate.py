@@ -74,8 +74,9 @@ def _find_near_walls(x, r, walls, margin, capacity):
 
 # XLA options of the compiled chunk loop. On the CPU the fusion emitters make this loop
 # slower: benchmarks/kernel_speed.py measures the loop with and without them (ratios in
-# benchmarks/results/kernel_speed.md; float64 results equal to the bit). Other backends
-# keep XLA's defaults.
+# benchmarks/results/kernel_speed.md). The options change the floating-point order of some
+# fused ops: float64 results equal to the bit on that benchmark's dense scene, 5e-17 m apart
+# after 500 calm steps of a genesis with walls. Other backends keep XLA's defaults.
 CPU_LOOP_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 
 

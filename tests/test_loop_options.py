@@ -1,6 +1,7 @@
 """The XLA compile options of the chunk loop (jaxdem.simulate.loop_compiler_options) reach
-the compiler, and change no number in float64. benchmarks/kernel_speed.py measures what
-they buy."""
+the compiler and change no number of a small free packing in float64 (they may change the
+floating-point order elsewhere: 5e-17 m after 500 calm steps of a genesis with walls).
+benchmarks/kernel_speed.py measures what they buy."""
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -33,7 +34,7 @@ def test_the_chunk_loop_is_compiled_with_the_options():
         assert opts is None
 
 
-def test_the_options_change_no_number_in_float64():
+def test_the_options_change_no_number_of_a_free_packing_in_float64():
     run, args = _runner_and_args()
     a = run(*args)
     b = jax.jit(run.__wrapped__)(*args)

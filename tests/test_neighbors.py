@@ -156,3 +156,31 @@ def test_near_wall_list_gives_the_trajectory_of_every_body_against_every_wall():
     assert np.abs(xa - xb).max() < 1e-9                 # 1e-7 of a grain diameter
     fa, fb = np.asarray(a.system.walls.plane_force), np.asarray(b.system.walls.plane_force)
     np.testing.assert_allclose(fa, fb, rtol=1e-6, atol=1e-6 * np.abs(fb).max() + 1e-12)
+
+
+def test_all_pairs_search_where_cells_are_full_gives_the_cell_lists_numbers(monkeypatch):
+    """A dense overlapping cloud in a box a few grain sizes wide (radii grown 1.3x): jax-md's
+    cells would test each body against more candidates than there are bodies, so the finder
+    tests all pairs instead. Its pair lists and the 300-step trajectory through rebuilds
+    equal those of the cell-list search to the bit (the compacted list is in canonical
+    order); a sparse packing keeps the cell list."""
+    import jaxdem.neighbors.pairs as P
+
+    def run():
+        scene, system = packing(n=120, porosity=0.7, shrink=1.3, velocity=0.5, dt=2e-7)
+        sim = Simulation(scene, system, chunk=50)
+        first = np.asarray(sim.system.pairs["gg"].idx)
+        sim.run(300)
+        return sim, first
+
+    a, first_a = run()
+    assert a.finders["gg"].all_pairs and a.rebuilds >= 2
+    monkeypatch.setattr(P, "prefers_all_pairs", lambda *args: False)
+    b, first_b = run()
+    assert not b.finders["gg"].all_pairs and b.rebuilds == a.rebuilds
+    np.testing.assert_array_equal(first_a, first_b)
+    for x, y in zip(jax.tree_util.tree_leaves(a.systems), jax.tree_util.tree_leaves(b.systems)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    monkeypatch.undo()
+    scene, system = packing(n=120, porosity=0.95)
+    assert not Simulation(scene, system).finders["gg"].all_pairs

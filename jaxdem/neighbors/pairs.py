@@ -19,7 +19,9 @@ Policy (see README, "Neighbor lists"):
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import warnings
 from functools import partial
 
 import jax
@@ -165,12 +167,33 @@ def _compact_pairs(x, r, cand, skin, capacity):
     return out[:, jnp.lexsort((out[1], out[0]))]
 
 
+@contextlib.contextmanager
+def _quiet_index_casts():
+    """jax-md's all-pairs search scatters int64 indices into int32 buffers when float64 is
+    on; jax 0.10 warns (FutureWarning). The indices fit (fewer than 2^31 bodies)."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="scatter inputs have incompatible types",
+                                category=FutureWarning)
+        yield
+
+
+def prefers_all_pairs(cell_nbrs, n_searched):
+    """Whether testing all pairs costs fewer distance tests than jax-md's cell list
+    `cell_nbrs` would: each body is tested against the bodies of 3^3 cells of
+    `cell_list_capacity` slots each, against n_searched bodies by all pairs. Measured on a
+    1316-grain cloud of the reduced C5Q vessel (cell capacity 424, so 11448 tests a body
+    against 1316): 0.60 s against 0.068 s a rebuild, the same candidates."""
+    cap = getattr(cell_nbrs, "cell_list_capacity", None)
+    return cap is not None and 27 * int(cap) >= n_searched
+
+
 class PairFinder:
     """Host-side wrapper of one jax-md OrderedSparse neighbor list.
 
     `domain_lo/hi`: a box that must contain every body (jax-md assigns cells by truncation,
     so a body outside aliases onto another cell); it is padded to >= 3 cells per side so
-    jax-md never silently falls back to all-pairs candidates. The search runs over the
+    jax-md never silently falls back to all-pairs candidates (the finder chooses all pairs
+    itself where they are cheaper: `allocate`). The search runs over the
     bodies of its two groups only: other bodies (the densely packed grid balls, for the
     grain-grain list) would inflate every cell's capacity, and with it the candidates.
     """
@@ -236,13 +259,26 @@ class PairFinder:
             mask_fn = None
         kw = dict(format=partition.NeighborListFormat.OrderedSparse, custom_mask_function=mask_fn,
                   capacity_multiplier=capacity_multiplier)
-        self._fns = partition.neighbor_list(disp, jnp.asarray(size), self.r_cutoff,
-                                            dr_threshold=self.skin, **kw)
-        # same cutoff, dr_threshold 0: its update always rebuilds (the skin check is ours)
-        self._rebuild_fns = partition.neighbor_list(disp, jnp.asarray(size), cutoff,
-                                                    dr_threshold=0.0, **kw)
-        self._rebuild = jax.jit(jax.vmap(self._rebuild_fns.update, in_axes=(0, 0)))
-        self._rebuild_from = jax.jit(jax.vmap(self._rebuild_fns.update, in_axes=(0, None)))
+
+        def lists(all_pairs):
+            fns = partition.neighbor_list(disp, jnp.asarray(size), self.r_cutoff,
+                                          dr_threshold=self.skin, disable_cell_list=all_pairs, **kw)
+            # same cutoff, dr_threshold 0: its update always rebuilds (the skin check is ours)
+            again = partition.neighbor_list(disp, jnp.asarray(size), cutoff, dr_threshold=0.0,
+                                            disable_cell_list=all_pairs, **kw)
+            return (fns, jax.jit(jax.vmap(again.update, in_axes=(0, 0))),
+                    jax.jit(jax.vmap(again.update, in_axes=(0, None))))
+        self._lists = lists
+        self._by_mode = {}
+        self.all_pairs = False
+        self._use(False)
+
+    def _use(self, all_pairs):
+        """Search with jax-md's cell list (False) or by all pairs (True)."""
+        if all_pairs not in self._by_mode:
+            self._by_mode[all_pairs] = self._lists(all_pairs)
+        self._fns, self._rebuild, self._rebuild_from = self._by_mode[all_pairs]
+        self.all_pairs = all_pairs
 
     def shift(self, x):
         if self.members is not None:
@@ -261,12 +297,23 @@ class PairFinder:
         """Batched positions (B, N, 3) -> batched NeighborList, grown until no member overflows.
 
         Every member shares one capacity (the static fields of a vmapped list must agree):
-        the template is allocated on one member and grown from whichever overflowed."""
+        the template is allocated on one member and grown from whichever overflowed. The
+        search is jax-md's cell list unless its cells are so full that each body would be
+        tested against more candidates (27 cells x the cell capacity) than there are bodies
+        (`prefers_all_pairs`): a small vessel a few grain sizes wide, or an overlapping
+        cloud; then every pair is tested instead, which finds the same candidates (the
+        compacted list is in canonical order, so the forces do not change by a bit)."""
         xs = self.shift(xs)
+        self._use(False)
         k, extra = 0, extra_capacity
         while True:
-            template = self._fns.allocate(xs[k], extra_capacity=extra)
-            nbrs = self._rebuild_from(xs, template)
+            with _quiet_index_casts():
+                template = self._fns.allocate(xs[k], extra_capacity=extra)
+            if not self.all_pairs and prefers_all_pairs(template, xs.shape[1]):
+                self._use(True)
+                continue
+            with _quiet_index_casts():
+                nbrs = self._rebuild_from(xs, template)
             over = np.asarray(nbrs.did_buffer_overflow).astype(bool)
             if not over.any():
                 return nbrs
@@ -274,7 +321,8 @@ class PairFinder:
 
     def rebuild(self, xs, nbrs):
         """Rebuild at the current capacity; returns (nbrs, overflowed)."""
-        new = self._rebuild(self.shift(xs), nbrs)
+        with _quiet_index_casts():
+            new = self._rebuild(self.shift(xs), nbrs)
         return new, bool(np.any(np.asarray(new.did_buffer_overflow)))
 
     def compact(self, xs, rs, nbrs, grow=False, keep=None):
