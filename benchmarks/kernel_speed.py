@@ -1,12 +1,13 @@
-"""The compiled chunk loop with and without its XLA compile options, in one script run.
+"""The compiled chunk loop with and without the fast CPU compile options, in one script run.
 
     python benchmarks/kernel_speed.py [--sizes 500 5000] [--steps 500] [--repeats 5]
 
 Scene: the dense Hertz-Mindlin packing of benchmarks/throughput.py (the 500-grain packing
 tiled to N, no walls, mu 0.4, fixed dt 1e-6 s, no damping). For each N and precision (a
 subprocess each, since float64 is a process setting) the chunk runner that `Simulation`
-uses (`jaxdem.simulate._compiled`, compiled with `simulate.loop_compiler_options()`) and
-the same function compiled with XLA's defaults run the same `--steps` steps from the same
+uses (`jaxdem.simulate._compiled`) compiled with `simulate.FAST_CPU_OPTIONS` (an opt-in:
+jaxdem/simulate.py says why it is not the default) and with XLA's defaults (the default)
+run the same `--steps` steps from the same
 state, alternately, `--repeats` times; the best time of each is kept (a shared machine's
 load only slows repeats down). Also reported: the largest position difference between the
 two end states (float64: 0 means bit-identical) and the compile times.
@@ -46,7 +47,8 @@ def worker(n, precision, steps, repeats):
     sim = S.Simulation(scene, system, chunk=steps)
     s0 = sim.systems
     tuned, *_ = S._compiled(scene, None, steps, False)
-    runs = dict(options=tuned, xla_defaults=jax.jit(tuned.__wrapped__))
+    runs = dict(options=jax.jit(tuned.__wrapped__, compiler_options=S.FAST_CPU_OPTIONS),
+                xla_defaults=jax.jit(tuned.__wrapped__))
     nsteps = jnp.asarray(steps, jnp.int32)
     out, compile_s, ends = {}, {}, {}
     for k, f in runs.items():
@@ -67,7 +69,7 @@ def worker(n, precision, steps, repeats):
     out = dict(n=n, precision=precision, steps=steps, steps_done=done, repeats=repeats,
                best_s=best, first_call_s=compile_s, ratio=best["xla_defaults"] / best["options"],
                particle_steps_per_s={k: n * done[k] / v for k, v in best.items()},
-               max_abs_dx_m=dx, options=S.loop_compiler_options(),
+               max_abs_dx_m=dx, options=S.FAST_CPU_OPTIONS,
                loadavg=os.getloadavg()[0])
     print(json.dumps(out))
 
@@ -95,10 +97,11 @@ def main():
     os.makedirs(RESULTS, exist_ok=True)
     with open(os.path.join(RESULTS, "kernel_speed.json"), "w") as fh:
         json.dump(dict(meta=meta, rows=rows, command=" ".join(sys.argv[1:])), fh, indent=1)
-    L = ["# The chunk loop with and without its XLA compile options", "", run_header(meta), "",
+    L = ["# The chunk loop with and without the fast CPU compile options", "", run_header(meta), "",
          f"`python benchmarks/kernel_speed.py {' '.join(sys.argv[1:])}`: the dense Hertz-Mindlin "
-         "packing of throughput.py, the chunk runner `Simulation` uses against the same function "
-         f"with XLA's defaults, {rows[0]['steps']} steps from one state, alternately, best of "
+         "packing of throughput.py, the chunk runner `Simulation` uses, compiled with the opt-in "
+         "`simulate.FAST_CPU_OPTIONS` and with XLA's defaults (jaxdem's default), "
+         f"{rows[0]['steps']} steps from one state, alternately, best of "
          f"{rows[0]['repeats']}. Options: `{rows[0]['options']}`.", "",
          "| N | precision | with options (s) | XLA defaults (s) | speed-up | particle-steps/s with options | "
          "max abs(dx) between the two (m) | first call with / without (s) |",

@@ -72,17 +72,21 @@ def _find_near_walls(x, r, walls, margin, capacity):
     return idx.astype(jnp.int32), jnp.sum(near), wall_offsets(walls)
 
 
-# XLA options of the compiled chunk loop. On the CPU the fusion emitters make this loop
-# slower: benchmarks/kernel_speed.py measures the loop with and without them (ratios in
-# benchmarks/results/kernel_speed.md). The options change the floating-point order of some
-# fused ops: float64 results equal to the bit on that benchmark's dense scene, 5e-17 m apart
-# after 500 calm steps of a genesis with walls. Other backends keep XLA's defaults.
-CPU_LOOP_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
+# XLA options of the compiled chunk loop (none by default). FAST_CPU_OPTIONS makes the loop
+# 1.1-1.6x faster on the CPU (benchmarks/kernel_speed.py), but with it a sum over a pair
+# list depends on where the list's empty and out-of-reach slots sit, so a member's numbers
+# change at round-off with the timing of its list rebuilds (in a batch: with the other
+# members), which a servo-controlled triaxial test amplifies (5e-5 in eps_a over a 0.5 %
+# cycle of a 50-grain specimen). XLA's defaults keep every member of a batch bit-identical
+# to its solo run. Opt in with `simulate.CPU_LOOP_OPTIONS.update(FAST_CPU_OPTIONS)` before
+# the first Simulation.
+FAST_CPU_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
+CPU_LOOP_OPTIONS = {}
 
 
 def loop_compiler_options():
     """The compiler options of the time loop on the default backend (None: XLA's own)."""
-    return dict(CPU_LOOP_OPTIONS) if jax.default_backend() == "cpu" else None
+    return dict(CPU_LOOP_OPTIONS) if CPU_LOOP_OPTIONS and jax.default_backend() == "cpu" else None
 
 
 @lru_cache(maxsize=None)

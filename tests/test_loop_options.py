@@ -1,7 +1,8 @@
-"""The XLA compile options of the chunk loop (jaxdem.simulate.loop_compiler_options) reach
-the compiler and change no number of a small free packing in float64 (they may change the
-floating-point order elsewhere: 5e-17 m after 500 calm steps of a genesis with walls).
-benchmarks/kernel_speed.py measures what they buy."""
+"""The XLA compile options of the chunk loop (jaxdem.simulate.loop_compiler_options): none
+by default; options set in `simulate.CPU_LOOP_OPTIONS` reach the compiler, and the fast CPU
+options change no number of a small free packing in float64 (they do change round-off with
+the timing of list rebuilds elsewhere: jaxdem/simulate.py). benchmarks/kernel_speed.py
+measures what they buy."""
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -14,27 +15,30 @@ from helpers import packing
 def _runner_and_args():
     scene, system = packing(n=60, porosity=0.8, dt=1e-6)
     sim = S.Simulation(scene, system, chunk=16)
-    run, *_ = S._compiled(scene, None, 16, False)
+    # not through the cache: it may hold a runner compiled with other options
+    run, *_ = S._compiled.__wrapped__(scene, None, 16, False)
     return run, (sim.systems, jnp.asarray(16, jnp.int32))
 
 
-def test_the_chunk_loop_is_compiled_with_the_options():
-    """The runner's optimized HLO is the one XLA makes with the options, and (on the CPU,
-    where there are options) not the one it makes with its defaults: so the options are
-    applied, and they do something."""
+def test_no_options_by_default():
+    assert S.loop_compiler_options() is None
+
+
+def test_options_set_reach_the_compiler(monkeypatch):
+    """The runner's optimized HLO is the one XLA makes with the options, and (on the CPU)
+    not the one it makes with its defaults: the options are applied, and they do something."""
+    if jax.default_backend() != "cpu":
+        return
+    monkeypatch.setattr(S, "CPU_LOOP_OPTIONS", dict(S.FAST_CPU_OPTIONS))
     run, args = _runner_and_args()
-    opts = S.loop_compiler_options()
     ours = run.lower(*args).compile().as_text()
     raw = run.__wrapped__
-    assert ours == jax.jit(raw, compiler_options=opts).lower(*args).compile().as_text()
-    if jax.default_backend() == "cpu":
-        assert opts == S.CPU_LOOP_OPTIONS
-        assert ours != jax.jit(raw).lower(*args).compile().as_text()
-    else:
-        assert opts is None
+    assert ours == jax.jit(raw, compiler_options=S.FAST_CPU_OPTIONS).lower(*args).compile().as_text()
+    assert ours != jax.jit(raw).lower(*args).compile().as_text()
 
 
-def test_the_options_change_no_number_of_a_free_packing_in_float64():
+def test_the_fast_options_change_no_number_of_a_free_packing_in_float64(monkeypatch):
+    monkeypatch.setattr(S, "CPU_LOOP_OPTIONS", dict(S.FAST_CPU_OPTIONS))
     run, args = _runner_and_args()
     a = run(*args)
     b = jax.jit(run.__wrapped__)(*args)

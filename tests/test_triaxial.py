@@ -539,11 +539,14 @@ def test_members_seat_and_load_on_their_own_schedules(material):
     """Per-member seating: in one batch a member confined at 4e5 Pa (twice the material's
     pressure) seats far longer than one at 2e5 Pa; the earlier one starts loading at its
     own seat test instead of holding until both are seated. Each member's per-step trace
-    up to its `done_at` equals the same member run alone (a Triaxial of one), and so do its
-    start of loading and its end, to 1e-9 relative (the vmapped step of a batch against the
-    plain step of one specimen may differ in round-off; measured bit-identical on this
-    CPU). With one seat end for the whole batch the 2e5 member would start loading at the
-    other's seat end and the start steps would differ, so the test fails."""
+    up to its `done_at` equals the same member run alone, and so do its start of loading
+    and its end, to 1e-9 relative (measured bit-identical on this CPU). "Alone" is a batch
+    of two copies of the member, so both runs execute the same vmapped step: a Triaxial of
+    one runs the plain step, whose round-off differs from the vmapped one under the loop's
+    compile options, and a servo-controlled test amplifies that (5e-5 in eps_a here); the
+    ensemble's early-finish test compares against true single runs. With one seat end for
+    the whole batch the 2e5 member would start loading at the other's seat end and the start
+    steps would differ, so the test fails."""
     scene, systems = _specimens(material, n=2)
     members = [T.TestMember(2e5, 0.0, 2.0, 5e-3), T.TestMember(4e5, 0.0, 2.0, 5e-3)]
     tri = T.Triaxial(TEST, scene, systems, members, progress=False).run()
@@ -551,8 +554,8 @@ def test_members_seat_and_load_on_their_own_schedules(material):
     from jaxdem.procedures.ensemble import member_view
     tr, rec = tri.trace(), tri.records()
     for k, m in enumerate(members):
-        one = jax.tree_util.tree_map(lambda a: a[k:k + 1], systems)
-        alone = T.Triaxial(TEST, scene, one, [m], progress=False).run()
+        twins = jax.tree_util.tree_map(lambda a: jnp.stack([a[k], a[k]]), systems)
+        alone = T.Triaxial(TEST, scene, twins, [m, m], progress=False).run()
         assert (alone.loading_at[0], alone.done_at[0]) == (tri.loading_at[k], tri.done_at[k])
         ta, tb = alone.trace(), member_view(tr, k, tri.done_at[k])
         assert len(tb["step"]) == len(ta["step"])
