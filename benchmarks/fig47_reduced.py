@@ -147,8 +147,11 @@ def main():
         if os.path.exists(p):
             with open(p) as fh:
                 summ = json.load(fh)
+            with open(os.path.join(WORK, "members", tag(spec), "batches", "0", "summary.json")) as fh:
+                code = json.load(fh)["fingerprint"]["code"]
             pooled.append(dict(summ["members"][0], member=cfg.members.index(spec), tag=tag(spec),
                                n_grains=summ["plan"][0]["n_grains"],
+                               code=f"{code.get('git', '')[:7]}/{code.get('source_sha256', '')[:6]}",
                                forced_mismatch=summ.get("forced_mismatch") or None))
     report(cfg, pooled, ran, args, t0, load0)
 
@@ -196,15 +199,20 @@ def report(cfg, rows, ran, args, t0, load0):
                "one was saved: genesis and test save every 20000 steps and on Ctrl-C)"
             if started else "") + ".", "",
          "| member | grid | μ_CA | seed | grains (cloud) | porosity | MR secant (MPa) | MR slope (MPa) | "
-         "σ_d peak (kPa) | contacts | genesis (s) | test (s) |",
-         "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+         "σ_d peak (kPa) | contacts | genesis (s) | test (s) | code (git/source) |",
+         "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
     for r in rows:
         L.append(f"| {r['tag']} | {'yes' if r['grid'] else 'no'} | {r['fric_ca']:g} | {r['seed']} | "
                  f"{r.get('n_grains', 'n/a')} | {r['porosity']:.4f} | {f_(r['mr_secant_Pa'], 1e6)} | "
                  f"{f_(r['mr_slope_Pa'], 1e6)} | {f_(r['sigma_d_peak_Pa'], 1e3)} | {r['contacts']} | "
-                 f"{f_(r['genesis_time_s'], 1, '.0f')} | {f_(r['test_time_s'], 1, '.0f')} |")
+                 f"{f_(r['genesis_time_s'], 1, '.0f')} | {f_(r['test_time_s'], 1, '.0f')} | "
+                 f"{r.get('code', 'n/a')} |")
     L += ["", "Times are of the member's last run: a member resumed from a checkpoint counts only "
-          "the part after it (genesis / test of one member, 2 cores shared with other jobs)."]
+          "the part after it (genesis / test of one member, 2 cores shared with other jobs). "
+          "Code: the engine revision that ran the member (git commit / hash of the engine "
+          "source). The revisions here change no model or parameter; they differ in code "
+          "structure and speed, which moves round-off (different floating-point order), so each "
+          "member is one realization of the same specimen statistics."]
     forced = [r["tag"] for r in rows if r.get("forced_mismatch")]
     if forced:
         L.append(f"Reused with --force (saved by another engine version, the differences are in "
